@@ -1,0 +1,113 @@
+"""Core commands: robots, info, validate."""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from locodata.cli.app import app
+
+console = Console()
+
+
+def emit_json(obj: object) -> None:
+    """Print one JSON object on stdout (no rich formatting)."""
+    typer.echo(json.dumps(obj, indent=None, sort_keys=False, default=str))
+
+
+@app.command()
+def robots(as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False) -> None:
+    """List the robot registry (the paper's nine robots and any registered ones)."""
+    from locodata import robots as registry
+
+    specs = registry.list_robots()
+    if as_json:
+        emit_json([s.model_dump(mode="json") for s in specs])
+        return
+    table = Table(title="locodata robots")
+    for col in ("id", "name", "maker", "mass kg", "base l×w m", "thigh/calf m", "kp", "tags"):
+        table.add_column(col)
+    for s in specs:
+        table.add_row(s.id, s.display_name, s.maker, f"{s.mass:g}",
+                      f"{s.base_length:.2f}×{s.base_width:.2f}",
+                      f"{s.thigh_length:.2f}/{s.calf_length:.2f}", f"{s.kp[0]:.0f}", ",".join(s.tags))
+    console.print(table)
+
+
+def info_dict(uri: str) -> dict:
+    """The object ``locodata info --json`` prints."""
+    from locodata.card import summary_groups
+    from locodata.reader import open_dataset
+
+    ds = open_dataset(uri)
+    m = ds.manifest
+    return {
+        "name": m.name,
+        "format_version": m.format_version,
+        "episodes": ds.num_episodes,
+        "frames": ds.num_frames,
+        "fps": m.fps,
+        "robots": sorted(m.robots),
+        "features": list(m.features),
+        "shards": len(m.shards),
+        "view": m.is_view,
+        "setting": m.setting,
+        "groups": summary_groups(ds.episodes),
+        "roles": m.roles,
+    }
+
+
+@app.command()
+def info(
+    path: Annotated[str, typer.Argument(help="dataset directory or URL")],
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+) -> None:
+    """Show what a dataset holds: counts per robot × terrain × skill, success rates, roles."""
+    d = info_dict(path)
+    if as_json:
+        emit_json(d)
+        return
+    console.print(f"[bold]{d['name']}[/] locodata {d['format_version']} · {d['episodes']} episodes"
+                  f" · {d['frames']} frames · {d['fps']:g} Hz · {d['shards']} shard(s)"
+                  + (" · view" if d["view"] else ""))
+    table = Table()
+    for col in ("robot", "terrain", "skill", "episodes", "frames", "success"):
+        table.add_column(col)
+    for g in d["groups"]:
+        table.add_row(g["robot"], g["terrain"], g["skill"], str(g["episodes"]), str(g["frames"]),
+                      f"{g['success_rate']:.0%}")
+    console.print(table)
+    if d["roles"]:
+        roles = Table(title=f"roles (setting {d['setting']})" if d["setting"] else "roles")
+        roles.add_column("robot")
+        roles.add_column("role")
+        for rid, role in d["roles"].items():
+            roles.add_row(rid, role)
+        console.print(roles)
+
+
+@app.command()
+def validate(
+    path: Annotated[str, typer.Argument(help="dataset directory or URL")],
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+    deep: Annotated[bool, typer.Option("--deep", help="also re-derive stats and compare")] = False,
+) -> None:
+    """Check a dataset against the format spec; exit 1 with one line per problem."""
+    from locodata.validate import validate as run_validate
+
+    problems = run_validate(path, deep=deep)
+    errors = [p for p in problems if p.severity == "error"]
+    if as_json:
+        emit_json({"ok": not errors, "problems": [p.to_dict() for p in problems]})
+    else:
+        for p in problems:
+            typer.echo(str(p), err=p.severity == "error")
+        if not errors:
+            typer.echo(f"ok: {path} is a valid locodata dataset"
+                       + (f" ({len(problems)} warning(s))" if problems else ""))
+    if errors:
+        raise typer.Exit(1)

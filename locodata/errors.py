@@ -1,0 +1,61 @@
+"""Error types raised by locodata.
+
+Every failure caused by bad data, a bad argument or a bad file is a :class:`LocoDataError`
+whose message is one line naming the file (where there is one) and what is wrong. The CLI
+prints that line and exits non-zero; it never shows a traceback for these.
+"""
+
+from __future__ import annotations
+
+
+class LocoDataError(Exception):
+    """Base class of every error locodata raises on purpose."""
+
+
+class FormatError(LocoDataError):
+    """A dataset file (manifest, episodes table, shard, stats) is malformed or inconsistent."""
+
+
+class VersionError(FormatError):
+    """The dataset was written by a newer, incompatible major version of the format."""
+
+
+class WriterError(LocoDataError):
+    """The writer refused a step or an episode (wrong dtype, shape, non-finite value, order)."""
+
+
+class SelectionError(LocoDataError):
+    """A selection, layout or request cannot be satisfied by the dataset."""
+
+
+class RobotError(LocoDataError):
+    """An unknown robot id or an invalid robot specification."""
+
+
+class TerrainError(LocoDataError):
+    """An unknown or malformed terrain string."""
+
+
+class MissingExtraError(LocoDataError):
+    """An optional dependency is not installed.
+
+    Example:
+        >>> raise MissingExtraError("sim", "mujoco")  # doctest: +SKIP
+    """
+
+    def __init__(self, extra: str, module: str) -> None:
+        super().__init__(
+            f"this needs the optional module '{module}': pip install 'locodata[{extra}]'"
+        )
+        self.extra = extra
+        self.module = module
+
+
+def require(module: str, extra: str):
+    """Import ``module`` or raise :class:`MissingExtraError` naming the extra to install."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:  # pragma: no cover - depends on environment
+        raise MissingExtraError(extra, module) from exc

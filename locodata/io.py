@@ -1,0 +1,120 @@
+"""Small filesystem helpers: atomic writes, checksums, safe relative paths, fsspec access."""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import tempfile
+from pathlib import Path, PurePosixPath
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from locodata.errors import FormatError
+
+MANIFEST_NAME = "locodata.json"
+EPISODES_NAME = "episodes.parquet"
+STATS_NAME = "stats.json"
+CARD_NAME = "README.md"
+DATA_DIR = "data"
+
+
+def sha256_bytes(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def sha256_file(path: str | Path, chunk: int = 1 << 22) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def fsync_dir(path: str | Path) -> None:
+    """fsync a directory so a rename inside it survives a power cut (no-op where unsupported)."""
+    try:
+        fd = os.open(str(path), os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` via a temp file in the same folder, fsync and rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    fsync_dir(path.parent)
+
+
+def atomic_write_json(path: str | Path, obj: Any) -> bytes:
+    data = (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode()
+    atomic_write_bytes(path, data)
+    return data
+
+
+def table_to_parquet_bytes(table: pa.Table, *, compression: str = "zstd") -> bytes:
+    sink = io.BytesIO()
+    pq.write_table(table, sink, compression=compression, row_group_size=max(1, len(table)))
+    return sink.getvalue()
+
+
+def check_relative(path: str, *, what: str) -> str:
+    """Refuse absolute paths, ``..`` and backslashes: every manifest path stays inside."""
+    p = PurePosixPath(path)
+    if (
+        not path
+        or "\\" in path
+        or p.is_absolute()
+        or ".." in p.parts
+        or path.startswith("~")
+        or ":" in p.parts[0]
+    ):
+        raise FormatError(f"{what}: path '{path}' leaves the dataset (must be relative, no '..')")
+    return path
+
+
+def split_uri(uri: str | os.PathLike) -> tuple[Any, str]:
+    """Return ``(fs, root)`` for a local path or any fsspec URL."""
+    text = os.fspath(uri)
+    if "://" not in text:
+        import fsspec
+
+        return fsspec.filesystem("file"), str(Path(text).resolve())
+    import fsspec
+
+    fs, root = fsspec.core.url_to_fs(text)
+    return fs, root.rstrip("/")
+
+
+def is_local(uri: str | os.PathLike) -> bool:
+    text = os.fspath(uri)
+    return "://" not in text or text.startswith("file://")
+
+
+def local_path(uri: str | os.PathLike) -> Path:
+    text = os.fspath(uri)
+    if text.startswith("file://"):
+        text = text[len("file://") :]
+    return Path(text)

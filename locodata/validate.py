@@ -1,0 +1,300 @@
+"""Dataset validation: every rule of docs/format.md, every problem reported in one run.
+
+Example:
+    >>> problems = locodata.validate("pool/")            # doctest: +SKIP
+    >>> [str(p) for p in problems if p.severity == "error"]  # doctest: +SKIP
+    []
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from locodata.errors import LocoDataError
+from locodata.features import FRAME_COLUMNS
+from locodata.io import MANIFEST_NAME, sha256_bytes, split_uri
+from locodata.models import Manifest
+from locodata.reader import parse_manifest, resolve_source, read_episodes_table
+from locodata.tables import EPISODE_COLUMNS, arrow_to_numpy, arrow_type
+
+TIMESTAMP_TOL = 1e-6
+MAX_REPORTED_PER_RULE = 20
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One validation finding."""
+
+    severity: str  # "error" | "warning"
+    file: str
+    message: str
+    episode: int | None = None
+    column: str | None = None
+
+    def __str__(self) -> str:
+        where = self.file
+        if self.episode is not None:
+            where += f" episode {self.episode}"
+        if self.column:
+            where += f" column {self.column}"
+        return f"{self.severity.upper()} {where}: {self.message}"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: v for k, v in self.__dict__.items() if v is not None}
+
+
+class _Report:
+    def __init__(self) -> None:
+        self.problems: list[Problem] = []
+        self._counts: dict[tuple[str, str], int] = {}
+
+    def add(self, severity: str, file: str, message: str, **kw: Any) -> None:
+        key = (file, message.split(":")[0])
+        self._counts[key] = self._counts.get(key, 0) + 1
+        if self._counts[key] <= MAX_REPORTED_PER_RULE:
+            self.problems.append(Problem(severity, file, message, **kw))
+
+    def error(self, file: str, message: str, **kw: Any) -> None:
+        self.add("error", file, message, **kw)
+
+    def warn(self, file: str, message: str, **kw: Any) -> None:
+        self.add("warning", file, message, **kw)
+
+
+def _read_bytes(fs: Any, path: str) -> bytes:
+    with fs.open(path, "rb") as f:
+        return f.read()
+
+
+def validate(uri: str | os.PathLike, *, deep: bool = False) -> list[Problem]:
+    """Check a dataset; returns every problem found (empty list = clean).
+
+    Args:
+        uri: dataset directory or fsspec URL.
+        deep: also re-derive stats.json and compare it with the stored one.
+    """
+    rep = _Report()
+    text = os.fspath(uri)
+    try:
+        fs, root = split_uri(text)
+    except Exception as exc:  # noqa: BLE001
+        return [Problem("error", text, f"cannot open: {exc}")]
+    mpath = f"{root}/{MANIFEST_NAME}"
+    try:
+        raw = _read_bytes(fs, mpath)
+    except FileNotFoundError:
+        return [Problem("error", MANIFEST_NAME, "missing: this is not a locodata dataset")]
+    except OSError as exc:
+        return [Problem("error", MANIFEST_NAME, f"unreadable: {exc}")]
+    try:
+        manifest = parse_manifest(raw, MANIFEST_NAME)
+    except LocoDataError as exc:
+        return [Problem("error", MANIFEST_NAME, str(exc).split(": ", 1)[-1])]
+    try:
+        _check_all(rep, fs, root, manifest, deep)
+    except Exception as exc:  # noqa: BLE001 - a validator never crashes on bad data
+        rep.error(MANIFEST_NAME, f"validation stopped early: {type(exc).__name__}: {exc}")
+    return rep.problems
+
+
+def _check_all(rep: _Report, fs: Any, root: str, manifest: Manifest, deep: bool) -> None:
+    ep_path = manifest.episodes_file.path
+    try:
+        ep_raw = _read_bytes(fs, f"{root}/{ep_path}")
+    except FileNotFoundError:
+        rep.error(ep_path, "missing")
+        return
+    if sha256_bytes(ep_raw) != manifest.episodes_file.sha256:
+        rep.error(ep_path, "sha256 does not match the manifest (modified, or an interrupted commit)")
+    try:
+        episodes = read_episodes_table(fs, f"{root}/{ep_path}", manifest)
+    except LocoDataError as exc:
+        rep.error(ep_path, str(exc).split(": ", 1)[-1])
+        return
+    _check_episodes(rep, manifest, episodes)
+    sources = _check_sources(rep, manifest, root)
+    for i, shard in enumerate(manifest.shards):
+        _check_shard(rep, fs, root, manifest, episodes, i, sources)
+    _check_stats(rep, fs, root, manifest, deep)
+
+
+def _check_episodes(rep: _Report, manifest: Manifest, episodes: pa.Table) -> None:
+    f = manifest.episodes_file.path
+    idx = episodes["episode_index"].to_numpy()
+    if len(np.unique(idx)) != len(idx):
+        rep.error(f, "episode_index values are not unique")
+    if len(idx) and np.any(np.diff(idx) <= 0):
+        rep.error(f, "episodes are not sorted by episode_index")
+    lengths = episodes["length"].to_numpy()
+    if int(lengths.sum()) != manifest.counts.frames:
+        rep.error(f, f"lengths sum to {int(lengths.sum())} frames, the manifest says {manifest.counts.frames}")
+    for i, rid in zip(idx, episodes["robot_id"].to_pylist()):
+        if rid not in manifest.robots:
+            rep.error(f, f"robot '{rid}' is not defined in the manifest", episode=int(i))
+    for col in ("terrain_params", "perturbation", "extra"):
+        for i, v in zip(idx, episodes[col].to_pylist()):
+            try:
+                if not isinstance(json.loads(v or "{}"), dict):
+                    raise ValueError
+            except ValueError:
+                rep.error(f, f"'{col}' is not a JSON object", episode=int(i), column=col)
+    if manifest.roles:
+        for rid in manifest.roles:
+            if rid not in manifest.robots:
+                rep.error(MANIFEST_NAME, f"role given for undefined robot '{rid}'")
+    local = [i for i, s in enumerate(manifest.shards) if s.source is None]
+    shard_col = episodes["shard"].to_numpy()
+    for i in local:
+        covered = int(lengths[shard_col == i].sum())
+        if covered != manifest.shards[i].rows:
+            rep.error(manifest.shards[i].path,
+                      f"episodes cover {covered} of its {manifest.shards[i].rows} rows")
+
+
+def _check_sources(rep: _Report, manifest: Manifest, root: str) -> dict[int, tuple[Any, str]]:
+    out: dict[int, tuple[Any, str]] = {}
+    if manifest.provenance is None:
+        return out
+    used = {s.source for s in manifest.shards if s.source is not None}
+    for i, src in enumerate(manifest.provenance.sources):
+        if i not in used:
+            continue
+        try:
+            sfs, sroot = resolve_source(root, src.uri)
+            data = _read_bytes(sfs, f"{sroot}/{MANIFEST_NAME}")
+        except (FileNotFoundError, OSError, ValueError):
+            rep.error(MANIFEST_NAME, f"source {src.uri} is unreachable (no manifest there)")
+            continue
+        if sha256_bytes(data) != src.manifest_sha256:
+            rep.error(MANIFEST_NAME, f"source {src.uri} has changed since this view was composed"
+                      " (manifest hash mismatch); compose again or use --materialize")
+            continue
+        out[i] = (sfs, sroot)
+    return out
+
+
+def _check_shard(
+    rep: _Report,
+    fs: Any,
+    root: str,
+    manifest: Manifest,
+    episodes: pa.Table,
+    i: int,
+    sources: dict[int, tuple[Any, str]],
+) -> None:
+    info = manifest.shards[i]
+    name = info.path
+    if info.source is not None:
+        if info.source not in sources:
+            return
+        sfs, sroot = sources[info.source]
+        path = f"{sroot}/{info.path}"
+        name = f"{manifest.provenance.sources[info.source].uri}/{info.path}"
+    else:
+        sfs, path = fs, f"{root}/{info.path}"
+    try:
+        data = _read_bytes(sfs, path)
+    except FileNotFoundError:
+        rep.error(name, "missing")
+        return
+    if len(data) != info.bytes:
+        rep.error(name, f"{len(data)} bytes, the manifest says {info.bytes}")
+    if sha256_bytes(data) != info.sha256:
+        rep.error(name, "sha256 does not match the manifest")
+        return
+    try:
+        table = pq.read_table(pa.BufferReader(data))
+    except Exception as exc:  # noqa: BLE001
+        rep.error(name, f"not a readable parquet file ({exc})")
+        return
+    if len(table) != info.rows:
+        rep.error(name, f"{len(table)} rows, the manifest says {info.rows}")
+    specs = {**FRAME_COLUMNS, **manifest.features}
+    for col, spec in specs.items():
+        if col not in table.column_names:
+            rep.error(name, "missing column", column=col)
+            continue
+        if table[col].type != arrow_type(spec):
+            rep.error(name, f"type {table[col].type}, expected {arrow_type(spec)} (shape {spec.shape})",
+                      column=col)
+    if any(p.file == name and p.severity == "error" for p in rep.problems):
+        return
+    cols = {c: arrow_to_numpy(table[c], s) for c, s in specs.items()}
+    for c, s in manifest.features.items():
+        if s.dtype.startswith("float"):
+            bad = ~np.isfinite(cols[c])
+            if bad.any():
+                row = int(np.argwhere(bad)[0][0])
+                rep.error(name, f"non-finite value at row {row} (episode {int(cols['episode_index'][row])})",
+                          column=c)
+    sel = episodes.filter(pa.compute.equal(episodes["shard"], i))
+    for ep, off, L in zip(sel["episode_index"].to_pylist(), sel["row_offset"].to_pylist(),
+                          sel["length"].to_pylist()):
+        sl = slice(off, off + L)
+        eidx = cols["episode_index"][sl]
+        if len(eidx) != L:
+            rep.error(name, f"rows {off}..{off + L - 1} run past the end of the shard", episode=ep)
+            continue
+        if info.source is None and np.any(eidx != ep):
+            rep.error(name, f"rows {off}..{off + L - 1} are not contiguous rows of this episode",
+                      episode=ep, column="episode_index")
+        elif info.source is not None and np.any(eidx != eidx[0]):
+            rep.error(name, "view rows mix several source episodes", episode=ep, column="episode_index")
+        fidx = cols["frame_index"][sl]
+        if np.any(fidx != np.arange(L)):
+            rep.error(name, f"frame_index is not 0..{L - 1}", episode=ep, column="frame_index")
+        ts = cols["timestamp"][sl]
+        if np.any(np.abs(ts - fidx / manifest.fps) > TIMESTAMP_TOL + 1e-9 * np.abs(ts)):
+            rep.error(name, f"timestamps are not frame_index / fps ({manifest.fps:g} Hz)",
+                      episode=ep, column="timestamp")
+        ends = cols["terminated"][sl] | cols["truncated"][sl]
+        if L and (not ends[-1] or ends[:-1].any()):
+            rep.warn(name, "terminated/truncated should be set on the last frame only", episode=ep)
+
+
+def _check_stats(rep: _Report, fs: Any, root: str, manifest: Manifest, deep: bool) -> None:
+    if manifest.stats is None:
+        if manifest.counts.episodes:
+            rep.warn("stats.json", "no stats recorded (reopen and close the writer to compute them)")
+        return
+    path = manifest.stats.path
+    try:
+        data = _read_bytes(fs, f"{root}/{path}")
+    except FileNotFoundError:
+        rep.error(path, "missing")
+        return
+    if sha256_bytes(data) != manifest.stats.sha256:
+        rep.error(path, "sha256 does not match the manifest")
+        return
+    if manifest.stats.frames != manifest.counts.frames:
+        rep.warn(path, f"stale: computed over {manifest.stats.frames} frames, the dataset has"
+                 f" {manifest.counts.frames} (an interrupted writer; append/close to refresh)")
+    try:
+        stats = json.loads(data)
+    except ValueError:
+        rep.error(path, "not valid JSON")
+        return
+    for feat, spec in manifest.features.items():
+        entry = stats.get("global", {}).get(feat) if isinstance(stats, dict) else None
+        if spec.dtype.startswith("float") and manifest.counts.frames and entry is None:
+            rep.error(path, "no global entry", column=feat)
+    if deep and manifest.counts.frames:
+        from locodata.reader import open_dataset
+        from locodata.stats import compute_stats
+
+        fresh = compute_stats(open_dataset(root))
+        for feat, entry in fresh["global"].items():
+            old = stats.get("global", {}).get(feat)
+            if old is None:
+                continue
+            for key in ("mean", "std", "min", "max"):
+                a, b = np.asarray(old[key]), np.asarray(entry[key])
+                if a.shape != b.shape or not np.allclose(a, b, rtol=1e-4, atol=1e-5):
+                    rep.error(path, f"stored {key} differs from the data (re-derived)", column=feat)
