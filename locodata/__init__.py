@@ -38,11 +38,9 @@ def compose(*args, **kwargs):
     return _compose(*args, **kwargs)
 
 
-def publish(*args, **kwargs):
-    """Publish a dataset to a hub, bucket or folder (see :mod:`locodata.publish`)."""
-    from locodata.publish import publish as _publish
-
-    return _publish(*args, **kwargs)
+# Imported eagerly (it is light): a lazy wrapper named ``publish`` would be replaced by the
+# submodule ``locodata.publish`` as soon as anything imports that module.
+from locodata.publish import publish  # noqa: E402
 
 
 def to_hf_dataset(*args, **kwargs):

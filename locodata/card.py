@@ -46,6 +46,10 @@ def render_card(manifest: Manifest, episodes: pa.Table) -> str:
         "  data_files:",
         "  - split: train",
         "    path: data/*.parquet",
+        "- config_name: episodes",
+        "  data_files:",
+        "  - split: train",
+        f"    path: {manifest.episodes_file.path}",
         "---",
         "",
         f"# {manifest.name}",
@@ -70,10 +74,14 @@ def render_card(manifest: Manifest, episodes: pa.Table) -> str:
                      f" {g['frames']} | {g['success_rate']:.0%} |")
     experts = Counter(episodes["expert"].to_pylist()) if len(episodes) else Counter()
     if experts:
-        lines += ["", "Experts: " + ", ".join(f"{k or '-'} ({v})" for k, v in sorted(experts.items()))]
-    lines += ["", "## Features", "", "| name | kind | dtype | shape | unit |", "|---|---|---|---|---|"]
+        shown = ", ".join(f"{k or '-'} ({v})" for k, v in sorted(experts.items()))
+        lines += ["", "Experts: " + shown]
+    lines += ["", "## Features", "", "| name | kind | dtype | shape | unit |",
+              "|---|---|---|---|---|"]
     for name, f in manifest.features.items():
         lines.append(f"| {name} | {f.kind} | {f.dtype} | {f.shape} | {f.unit} |")
-    lines += ["", "Load it with `locodata.open(...)`; the format is specified in locodata's"
-              " docs/format.md.", ""]
+    lines += ["", "Load it with `locodata.open(...)` (remote URLs fetch only the shards a selection"
+              " needs); the format is specified in locodata's docs/format.md. With `datasets`:"
+              " `load_dataset(REPO)` gives the frames, `load_dataset(REPO, \"episodes\")` the"
+              " per-episode table (robot, terrain, skill, success) to join on `episode_index`.", ""]
     return "\n".join(lines)

@@ -136,7 +136,7 @@ class Layout:
             block = out[..., col : col + w]
             if t.feature == ROBOT_ENCODING:
                 enc = np.array([r.encoding() for r in robots], np.float32)
-                block[...] = enc[np.where(valid, robot_rows, 0)]
+                block[...] = np.where(valid[..., None], enc[np.where(valid, robot_rows, 0)], 0.0)
             else:
                 ok = valid & (frame_index >= t.lag)
                 src = np.where(ok, index - t.lag, 0)

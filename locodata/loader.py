@@ -12,6 +12,12 @@ Three sampling modes:
 Everything is deterministic given ``seed``; ``rank``/``world_size`` give each process of a
 distributed job a disjoint share of the episodes.
 
+On construction the loader reads the features its layout needs once into one float32 frame
+table (relative-to-default and normalised variants already applied, one all-zero padding row
+at the end); a batch is then a handful of blocked gathers from that table, with no per-frame
+Python work. Memory: ``loader.nbytes()`` (about the raw size of the features the layout reads,
+plus one more copy of the action when normalising).
+
 Example:
     >>> loader = locodata.open("pool/").loader(layout="groq57", batch_size=400)  # doctest: +SKIP
     >>> batch = loader.sample()                                                 # doctest: +SKIP
@@ -28,13 +34,17 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 
 from locodata.errors import SelectionError
-from locodata.layouts import Layout, get_layout
+from locodata.layouts import ROBOT_ENCODING, Layout, get_layout
 from locodata.stats import layout_normalization
 
 if TYPE_CHECKING:
     from locodata.reader import Dataset
 
 Mode = Literal["episodes", "windows", "chunks"]
+
+#: Bytes of one gathered block of batch rows (sized to stay in cache).
+_GATHER_BLOCK_BYTES = 1 << 21
+_FILL_CHUNK_ROWS = 1 << 16
 
 
 @dataclass
@@ -132,9 +142,6 @@ class Loader:
         if ds.num_episodes == 0:
             raise SelectionError(f"{ds.uri}: the selection has no episodes")
         self.ds = ds
-        needed = list(dict.fromkeys(self.layout.features + [action_feature]))
-        self.columns, self.starts = ds.columns(needed)
-        ds.release()
         self.lengths = ds.lengths.astype(np.int64)
         self.episode_ids = ds.episode_indices.astype(np.int64)
         self.robot_list = sorted(set(ds.robot_ids.tolist()))
@@ -147,6 +154,131 @@ class Loader:
             if st is None:
                 raise SelectionError(f"{ds.uri}: normalize=True but the dataset has no stats.json")
             self.norm = layout_normalization(self.layout, st)
+        self._samples = 0
+        self._raw_columns: dict[str, np.ndarray] | None = None
+        self._build_table(ds)
+        ds.release()
+
+    # ------------------------------------------------------------------------ frame table
+    def _build_table(self, ds: Dataset) -> None:
+        """Read the layout's features into ``self.table`` and plan the per-lag gathers.
+
+        The table holds one block per (feature, relative_to_default) the layout reads, the
+        action label shared with the action terms. Row ``n`` is what lagged terms read before
+        an episode starts (zeros) and row ``n + 1`` (= row -1) the all-zero padding row.
+        Normalisation is applied to each gathered block, so the table stays raw.
+        """
+        widths = self.layout.widths(self.features)
+        blocks: dict[tuple[str, bool], tuple[int, int]] = {}  # key -> (column, width)
+        term_keys: list[tuple[str, bool] | None] = []
+        for t, w in zip(self.layout.terms, widths, strict=True):
+            key = None if t.feature == ROBOT_ENCODING else (t.feature, t.relative_to_default)
+            if key is not None and key not in blocks:
+                blocks[key] = (sum(b[1] for b in blocks.values()), w)
+            term_keys.append(key)
+        label_key = (self.action_feature, False)
+        if label_key not in blocks:
+            blocks[label_key] = (sum(b[1] for b in blocks.values()), self.action_dim)
+        n = int(self.lengths.sum())
+        table = np.empty((n + 2, sum(b[1] for b in blocks.values())), np.float32)
+        table[n:] = 0.0
+
+        def view(key: tuple[str, bool]) -> np.ndarray:
+            col, w = blocks[key]
+            return table[:n, col] if not self.features[key[0]].shape else table[:n, col : col + w]
+
+        homes: dict[str, tuple[str, bool]] = {}
+        for key in blocks:
+            homes.setdefault(key[0], key)
+        self.starts = ds.fill_columns({f: view(k) for f, k in homes.items()})
+        relative = [k for k in blocks if k[1]]
+        if relative:
+            default = np.array([r.default_joint_pos for r in self.robot_specs], np.float32)
+            row_robot = np.repeat(self.episode_robot, self.lengths)
+        for key in blocks:
+            if homes[key[0]] != key:
+                view(key)[...] = view(homes[key[0]])
+            if key[1]:
+                block = view(key)
+                for lo in range(0, n, _FILL_CHUNK_ROWS):
+                    hi = min(n, lo + _FILL_CHUNK_ROWS)
+                    block[lo:hi] -= default[row_robot[lo:hi]]
+        self.table = table
+        self._before_start = n
+        # per lag: the table's column span to gather and (obs column, span column, width) copies
+        plan: dict[int, list[tuple[int, int, int]]] = {0: []}
+        self._enc = np.zeros((len(self.robot_specs) + 1, 0), np.float32)
+        self._enc_col = 0
+        scale = np.ones(self.obs_dim, np.float32)
+        shift = np.zeros(self.obs_dim, np.float32)
+        out_col = 0
+        for t, w, key in zip(self.layout.terms, widths, term_keys, strict=True):
+            mean, std = self.norm[t.label] if self.norm is not None else (0.0, 1.0)
+            if key is None:  # constant per robot: gathered normalised, last row = padding
+                self._enc = np.zeros((len(self.robot_specs) + 1, w), np.float32)
+                self._enc[:-1] = (np.array([r.encoding() for r in self.robot_specs]) - mean) / std
+                self._enc_col = out_col
+            else:
+                plan.setdefault(t.lag, []).append((out_col, blocks[key][0], w))
+                scale[out_col : out_col + w] = 1.0 / np.asarray(std, np.float32)
+                shift[out_col : out_col + w] = -np.asarray(mean, np.float32) * scale[
+                    out_col : out_col + w
+                ]
+            out_col += w
+        self._scale_shift = (scale, shift) if self.norm is not None else None
+        self._label_col = blocks[label_key][0]
+        label = (self._label_col, self.action_dim)
+        self._plan = {lag: _span_copies(copies, label if lag == 0 else None)
+                      for lag, copies in sorted(plan.items())}
+
+    def gather(self, flat_idx: np.ndarray, frame: np.ndarray, robot_rows: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Observations ``[B, T, D]`` and actions ``[B, T, A]`` for flat frame indices.
+
+        Args:
+            flat_idx: ``[B, T]`` rows of the frame table (``< 0`` = padding, gives zeros).
+            frame: ``[B, T]`` frame index within the episode (for lagged terms).
+            robot_rows: ``[B, T]`` index into ``robot_list`` (``-1`` on padding).
+        """
+        B, T = flat_idx.shape
+        valid = flat_idx >= 0
+        obs = np.empty((B, T, self.obs_dim), np.float32)
+        act = np.empty((B, T, self.action_dim), np.float32)
+        lag_idx = {
+            lag: flat_idx if lag == 0 else np.where(
+                valid, np.where(frame >= lag, flat_idx - lag, self._before_start), -1
+            )
+            for lag in self._plan
+        }
+        step = max(1, _GATHER_BLOCK_BYTES // max(1, T * self.table.shape[1] * 4))
+        for b0 in range(0, B, step):
+            rows = slice(b0, b0 + step)
+            out = obs[rows]
+            for lag, (lo, hi, copies) in self._plan.items():
+                # whole rows: np.take on a column slice would first copy the entire table
+                got = np.take(self.table, lag_idx[lag][rows], axis=0)[..., lo:hi]
+                for oc, sc, w in copies:
+                    out[..., oc : oc + w] = got[..., sc : sc + w]
+                if lag == 0:
+                    a = self._label_col - lo
+                    act[rows] = got[..., a : a + self.action_dim]
+            if self._scale_shift is not None:
+                out *= self._scale_shift[0]
+                out += self._scale_shift[1]
+                out *= valid[rows, :, None]
+            if self._enc.shape[1]:
+                w = self._enc.shape[1]
+                out[..., self._enc_col : self._enc_col + w] = self._enc[robot_rows[rows]]
+        return obs, act
+
+    @property
+    def columns(self) -> dict[str, np.ndarray]:
+        """The raw (untransformed) features the layout reads, flat ``[N, w]`` (read on demand)."""
+        if self._raw_columns is None:
+            needed = list(dict.fromkeys(self.layout.features + [self.action_feature]))
+            self._raw_columns, _ = self.ds.columns(needed)
+            self.ds.release()
+        return self._raw_columns
 
     # ----------------------------------------------------------------------------- basics
     @property
@@ -162,19 +294,18 @@ class Loader:
         return int(self.lengths.sum())
 
     def nbytes(self) -> int:
-        """Bytes of the raw columns held in memory."""
-        return int(sum(a.nbytes for a in self.columns.values()))
+        """Bytes of the frame table held in memory."""
+        return int(self.table.nbytes)
+
+    def set_epoch(self, epoch: int) -> None:
+        """Make the next iteration epoch ``epoch`` (e.g. to resume a run)."""
+        self._epoch = int(epoch)
 
     # ---------------------------------------------------------------------------- batches
     def _batch(self, flat_idx: np.ndarray, frame: np.ndarray, ep_row: np.ndarray) -> Batch:
         valid = flat_idx >= 0
         robot_rows = np.where(valid, self.episode_robot[np.maximum(ep_row, 0)], -1)
-        obs = self.layout.compute(
-            self.columns, flat_idx, frame, np.maximum(robot_rows, 0), self.robot_specs,
-            self.features, self.norm,
-        )
-        act = self.columns[self.action_feature][np.maximum(flat_idx, 0)]
-        act = np.where(valid[..., None], act, 0.0).astype(np.float32, copy=False)
+        obs, act = self.gather(flat_idx, frame, robot_rows)
         first_col = np.argmax(valid, axis=1)
         any_valid = valid.any(axis=1)
         rows = np.arange(len(flat_idx))
@@ -208,17 +339,14 @@ class Loader:
 
     def sample(self, rng: np.random.Generator | None = None) -> Batch:
         """The paper's sampling: B episodes drawn at random (without replacement when possible)."""
-        rng = rng or np.random.default_rng([self.seed, self._epoch])
-        self._epoch += 1
+        rng = rng or np.random.default_rng([self.seed, 3, self._samples])
+        self._samples += 1
         n = len(self.lengths)
         rows = rng.choice(n, size=self.batch_size, replace=self.batch_size > n)
         if self.mode == "episodes":
             return self.episodes_batch(rows)
-        T = self.window
-        starts = np.array(
-            [rng.integers(0, max(1, self.lengths[r] - T + 1)) for r in rows], np.int64
-        )
-        return self._windows(rows, starts)
+        highs = np.maximum(1, self.lengths[rows] - self.window + 1)
+        return self._windows(rows, rng.integers(0, highs).astype(np.int64))
 
     def _windows(self, rows: np.ndarray, starts: np.ndarray) -> Batch:
         T = self.window
@@ -248,8 +376,10 @@ class Loader:
                 yield self.episodes_batch(rows)
         elif self.mode == "windows":
             T = self.window
-            rows = np.repeat(order, -(-self.lengths[order] // T))
-            starts = np.concatenate([np.arange(0, self.lengths[r], T) for r in order])
+            counts = -(-self.lengths[order] // T)
+            rows = np.repeat(order, counts)
+            first = np.repeat(np.cumsum(counts) - counts, counts)
+            starts = (np.arange(len(rows)) - first) * T
             perm = np.random.default_rng([self.seed, 2, epoch]).permutation(len(rows))
             if not self.shuffle:
                 perm = np.arange(len(rows))
@@ -299,7 +429,7 @@ class Loader:
                 er = np.pad(er, ((0, 0), (0, pad)), constant_values=-1)
             yield self._batch(f, fr, er)
 
-    def __len__(self) -> int:
+    def __len__(self) -> int:  # batches per epoch
         B = self.batch_size
         if self.mode == "episodes":
             n = len(self.lengths)
@@ -310,3 +440,20 @@ class Loader:
         lanes = self.lanes(self._order(0))
         longest = max(int(self.lengths[lane].sum()) for lane in lanes)
         return -(-longest // self.window)
+
+
+def _span_copies(
+    copies: list[tuple[int, int, int]], also: tuple[int, int] | None = None
+) -> tuple[int, int, list[tuple[int, int, int]]]:
+    """The table column span ``[lo, hi)`` the copies (and ``also``: a column, width) read, and
+    the copies relative to ``lo``, neighbours continuing each other in obs and table merged."""
+    reads = [(c[1], c[2]) for c in copies] + ([also] if also else [])
+    lo = min(c for c, _ in reads)
+    hi = max(c + w for c, w in reads)
+    merged: list[list[int]] = []
+    for oc, sc, w in copies:
+        if merged and merged[-1][0] + merged[-1][2] == oc and merged[-1][1] + merged[-1][2] == sc:
+            merged[-1][2] += w
+        else:
+            merged.append([oc, sc, w])
+    return lo, hi, [(oc, sc - lo, w) for oc, sc, w in merged]

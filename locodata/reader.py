@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Iterable, Sequence
+import warnings
+from collections import OrderedDict
+from collections.abc import Iterable, Mapping, Sequence
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -24,11 +26,26 @@ from pydantic import ValidationError
 
 from locodata.errors import FormatError, SelectionError, VersionError
 from locodata.features import FRAME_COLUMNS
-from locodata.io import EPISODES_NAME, MANIFEST_NAME, STATS_NAME, check_relative, split_uri
-from locodata.models import FORMAT_NAME, FORMAT_VERSION, Manifest, RobotSpec
-from locodata.tables import EPISODE_COLUMNS, arrow_to_numpy
+from locodata.io import (
+    EPISODES_NAME,
+    MANIFEST_NAME,
+    STATS_NAME,
+    check_relative,
+    sha256_bytes,
+    split_uri,
+)
+from locodata.models import FORMAT_NAME, FORMAT_VERSION, FeatureSpec, Manifest, RobotSpec
+from locodata.tables import (
+    EPISODE_COLUMNS,
+    SHARD_EPISODES_KEY,
+    arrow_to_numpy,
+    episode_rows_to_table,
+    primitive_numpy,
+)
 
 MAX_MANIFEST_BYTES = 64 * 1024 * 1024
+#: Whole shard tables kept in memory by ``Dataset.shard_table`` (least recently used dropped).
+SHARD_CACHE_SIZE = 2
 SUPPORTED_MAJOR = int(FORMAT_VERSION.split(".")[0])
 
 
@@ -109,7 +126,7 @@ class Dataset:
         self.manifest = manifest
         self.episodes = episodes
         self._shard_locator = shard_locator or _DirectShardLocator(self)
-        self._shard_cache: dict[int, pa.Table] = {}
+        self._shard_cache: OrderedDict[int, pa.Table] = OrderedDict()
 
     # ---------------------------------------------------------------------------- metadata
     @property
@@ -134,11 +151,11 @@ class Dataset:
 
     @cached_property
     def episode_indices(self) -> np.ndarray:
-        return self.episodes["episode_index"].to_numpy()
+        return primitive_numpy(self.episodes["episode_index"])
 
     @cached_property
     def lengths(self) -> np.ndarray:
-        return self.episodes["length"].to_numpy()
+        return primitive_numpy(self.episodes["length"])
 
     @cached_property
     def robot_ids(self) -> np.ndarray:
@@ -163,13 +180,27 @@ class Dataset:
 
     @cached_property
     def stats(self) -> dict[str, Any] | None:
-        """The parsed stats.json (None when the dataset has none yet)."""
-        path = self.manifest.stats.path if self.manifest.stats else STATS_NAME
+        """The parsed stats.json (None when the dataset has none yet).
+
+        Warns (``RuntimeWarning``) when the file does not match the manifest's sha256 or was
+        computed over fewer frames than the dataset holds (an interrupted writer).
+        """
+        info = self.manifest.stats
+        path = info.path if info else STATS_NAME
         try:
             with self.fs.open(f"{self.root}/{path}", "rb") as f:
-                return json.loads(f.read())
+                data = f.read()
         except FileNotFoundError:
             return None
+        if info is not None and sha256_bytes(data) != info.sha256:
+            warnings.warn(f"{self.root}/{path}: does not match the manifest's sha256 (modified, or"
+                          " an interrupted close); recompute it by closing a writer in append mode",
+                          RuntimeWarning, stacklevel=2)
+        elif info is not None and info.frames != self.manifest.counts.frames:
+            warnings.warn(f"{self.root}/{path}: stale, computed over {info.frames} of"
+                          f" {self.manifest.counts.frames} frames", RuntimeWarning, stacklevel=2)
+        try:
+            return json.loads(data)
         except ValueError as exc:
             raise FormatError(f"{self.root}/{path}: not valid JSON ({exc})") from None
 
@@ -214,6 +245,8 @@ class Dataset:
             shard_locator=self._shard_locator,
         )
         sub._shard_cache = self._shard_cache
+        if "stats" in self.__dict__:  # stats.json describes the dataset: share, don't re-read
+            sub.__dict__["stats"] = self.__dict__["stats"]
         return sub
 
     def split(self, fraction: float, *, seed: int = 0) -> tuple[Dataset, Dataset]:
@@ -231,18 +264,40 @@ class Dataset:
         return int(pos[0])
 
     def shard_table(self, shard: int, columns: Sequence[str] | None = None) -> pa.Table:
-        """Read one shard (cached), verifying it against the manifest's row count."""
-        key = shard
-        if key not in self._shard_cache:
+        """Read one whole shard, verifying its row count against the manifest.
+
+        The last :data:`SHARD_CACHE_SIZE` shards read are kept (shared with selections);
+        ``columns`` selects from the cached table.
+        """
+        cache = self._shard_cache
+        if shard in cache:
+            cache.move_to_end(shard)
+        else:
             info = self.manifest.shards[shard]
-            table = self._shard_locator.read(shard, info)
-            if len(table) != info.rows:
-                raise FormatError(
-                    f"{info.path}: {len(table)} rows, the manifest says {info.rows}"
-                )
-            self._shard_cache[key] = table
-        table = self._shard_cache[key]
+            cache[shard] = self._checked_rows(self._shard_locator.read(shard, info), info)
+            while len(cache) > SHARD_CACHE_SIZE:
+                cache.popitem(last=False)
+        table = cache[shard]
         return table.select(list(columns)) if columns is not None else table
+
+    def shard_columns(self, shard: int, columns: Sequence[str]) -> pa.Table:
+        """Only ``columns`` of one shard: from the cache if it holds the shard, else read
+        (uncached) through the locator's ``read_columns`` when it has one."""
+        if shard in self._shard_cache:
+            return self._shard_cache[shard].select(list(columns))
+        info = self.manifest.shards[shard]
+        read_columns = getattr(self._shard_locator, "read_columns", None)
+        if read_columns is not None:
+            table = read_columns(shard, info, list(columns))
+        else:
+            table = self._shard_locator.read(shard, info).select(list(columns))
+        return self._checked_rows(table, info)
+
+    @staticmethod
+    def _checked_rows(table: pa.Table, info: Any) -> pa.Table:
+        if len(table) != info.rows:
+            raise FormatError(f"{info.path}: {len(table)} rows, the manifest says {info.rows}")
+        return table
 
     def episode(self, episode_index: int, features: Sequence[str] | None = None) -> dict[str, np.ndarray]:
         """All frames of one episode as numpy arrays (``[L, width]`` or ``[L]``)."""
@@ -279,33 +334,92 @@ class Dataset:
         Frames are ordered as the episodes table; ``starts[i]`` is the first flat row of the
         i-th selected episode (``starts[-1] == N``).
         """
+        specs = self._specs(features)
+        total = self.num_frames
+        out = {n: np.empty((total, specs[n].width) if specs[n].shape else (total,),
+                           np.dtype(specs[n].dtype)) for n in features}
+        return out, self.fill_columns(out)
+
+    def fill_columns(self, targets: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Copy features of all selected episodes into caller-owned arrays; returns ``starts``.
+
+        ``targets[name]`` is an array (or a view, e.g. columns of one packed matrix) with at
+        least N rows of the feature's width; rows ``starts[i]:starts[i+1]`` receive the i-th
+        selected episode. Shards are read one at a time, only the requested columns, and runs
+        of consecutive frames are copied straight from arrow's buffers (no per-frame work).
+        """
+        specs = self._specs(targets)
+        lengths = self.lengths.astype(np.int64)
+        starts = np.zeros(len(lengths) + 1, np.int64)
+        np.cumsum(lengths, out=starts[1:])
+        if not len(lengths):
+            return starts
+        shards = primitive_numpy(self.episodes["shard"])
+        offsets = primitive_numpy(self.episodes["row_offset"]).astype(np.int64)
+        order = np.argsort(shards, kind="stable")
+        split_at = np.flatnonzero(np.diff(shards[order])) + 1
+        per_column = hasattr(self._shard_locator, "read_columns")  # else one read per shard
+        for rows in np.split(order, split_at):
+            shard = int(shards[rows[0]])
+            src, dst, n = _merge_runs(offsets[rows], starts[rows], lengths[rows])
+            table = None if per_column else self.shard_columns(shard, list(targets))
+            for name, target in targets.items():
+                column = (table if table is not None else self.shard_columns(shard, [name]))[name]
+                _copy_runs(column, specs[name], src, dst, n, target)
+                del column
+                if table is not None:
+                    table = table.drop_columns([name])
+        return starts
+
+    def _specs(self, features: Iterable[str]) -> dict[str, FeatureSpec]:
         specs = {**FRAME_COLUMNS, **self.features}
         for n in features:
             if n not in specs:
                 raise SelectionError(
                     f"{self.uri}: the dataset has no feature '{n}' (have: {list(self.features)})"
                 )
-        shards = self.episodes["shard"].to_numpy()
-        offsets = self.episodes["row_offset"].to_numpy()
-        lengths = self.lengths
-        starts = np.zeros(len(lengths) + 1, np.int64)
-        np.cumsum(lengths, out=starts[1:])
-        total = int(starts[-1])
-        out = {n: np.empty((total, specs[n].width) if specs[n].shape else (total,),
-                           np.dtype(specs[n].dtype)) for n in features}
-        for shard in np.unique(shards):
-            rows = np.nonzero(shards == shard)[0]
-            table = self.shard_table(int(shard), features)
-            for n in features:
-                col = arrow_to_numpy(table[n], specs[n])
-                src = np.concatenate([np.arange(offsets[r], offsets[r] + lengths[r]) for r in rows])
-                dst = np.concatenate([np.arange(starts[r], starts[r + 1]) for r in rows])
-                out[n][dst] = col[src]
-        return out, starts
+        return specs
 
     def release(self) -> None:
         """Drop cached shard tables."""
         self._shard_cache.clear()
+
+
+def _merge_runs(
+    src: np.ndarray, dst: np.ndarray, length: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Merge row runs ``(src, dst, length)`` that continue each other in both source and
+    destination into maximal runs (a whole dataset read in order becomes one run per shard)."""
+    if len(src) > 1:
+        cont = (src[1:] == src[:-1] + length[:-1]) & (dst[1:] == dst[:-1] + length[:-1])
+        heads = np.concatenate([[0], np.flatnonzero(~cont) + 1])
+        return src[heads], dst[heads], np.add.reduceat(length, heads)
+    return src, dst, length
+
+
+def _copy_runs(
+    column: pa.ChunkedArray | pa.Array,
+    spec: FeatureSpec,
+    src: np.ndarray,
+    dst: np.ndarray,
+    length: np.ndarray,
+    target: np.ndarray,
+) -> None:
+    """``target[dst:dst+n] = column[src:src+n]`` for every run, chunk by chunk, zero-copy reads."""
+    chunks = column.chunks if isinstance(column, pa.ChunkedArray) else [column]
+    chunks = [c for c in chunks if len(c)]
+    bounds = np.zeros(len(chunks) + 1, np.int64)
+    np.cumsum([len(c) for c in chunks], out=bounds[1:])
+    views: dict[int, np.ndarray] = {}
+    for s, d, n in zip(src.tolist(), dst.tolist(), length.tolist()):
+        k = int(np.searchsorted(bounds, s, side="right")) - 1
+        while n > 0:
+            if k not in views:
+                views[k] = arrow_to_numpy(chunks[k], spec)
+            lo = s - int(bounds[k])
+            take = min(n, int(bounds[k + 1]) - s)
+            target[d : d + take] = views[k][lo : lo + take]
+            s, d, n, k = s + take, d + take, n - take, k + 1
 
 
 class _DirectShardLocator:
@@ -320,19 +434,50 @@ class _DirectShardLocator:
             return self.ds.fs, f"{self.ds.root}/{info.path}"
         if info.source not in self._source_roots:
             src = self.ds.manifest.provenance.sources[info.source]
-            self._source_roots[info.source] = resolve_source(self.ds.root, src.uri)
+            fs, root = resolve_source(self.ds.root, src.uri)
+            check_source_unchanged(fs, root, src.uri, src.manifest_sha256, where=self.ds.uri)
+            self._source_roots[info.source] = (fs, root)
         fs, root = self._source_roots[info.source]
         return fs, f"{root}/{info.path}"
 
     def read(self, shard: int, info) -> pa.Table:
+        return self.read_columns(shard, info, None)
+
+    def read_columns(self, shard: int, info, columns: Sequence[str] | None) -> pa.Table:
+        """The shard's table, only ``columns`` (all when None); local files memory-mapped."""
         fs, path = self.path(info)
-        try:
+        try:  # ParquetFile, not read_table: that would load pyarrow.dataset (~50 MB resident)
+            if _is_local_fs(fs):
+                return pq.ParquetFile(path, memory_map=True).read(columns=columns, use_threads=False)
             with fs.open(path, "rb") as f:
-                return pq.read_table(f)
+                return pq.ParquetFile(f).read(columns=columns, use_threads=False)
         except FileNotFoundError:
             raise FormatError(f"{path}: shard listed in the manifest is missing") from None
-        except (pa.ArrowInvalid, OSError) as exc:
-            raise FormatError(f"{path}: unreadable shard ({' '.join(str(exc).split())})") from None
+        except (pa.ArrowInvalid, pa.ArrowNotImplementedError, OSError, KeyError) as exc:
+            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            raise FormatError(f"{path}: unreadable shard ({first})") from None
+
+
+def _is_local_fs(fs: Any) -> bool:
+    protocol = getattr(fs, "protocol", "")
+    protocols = (protocol,) if isinstance(protocol, str) else tuple(protocol)
+    return "file" in protocols or "local" in protocols
+
+
+def check_source_unchanged(fs: Any, root: str, uri: str, sha256: str, *, where: str) -> None:
+    """Refuse a view source whose manifest no longer has the hash recorded at composition."""
+    from locodata.io import sha256_bytes
+
+    try:
+        with fs.open(f"{root}/{MANIFEST_NAME}", "rb") as f:
+            data = f.read()
+    except (FileNotFoundError, OSError):
+        raise FormatError(f"{where}: source {uri} is unreachable (no manifest there)") from None
+    if sha256_bytes(data) != sha256:
+        raise FormatError(
+            f"{where}: source {uri} has changed since this view was composed (manifest hash"
+            " mismatch); compose again or use --materialize"
+        )
 
 
 def resolve_source(view_root: str, uri: str) -> tuple[Any, str]:
@@ -342,40 +487,119 @@ def resolve_source(view_root: str, uri: str) -> tuple[Any, str]:
     return split_uri(os.path.normpath(os.path.join(view_root, uri)))
 
 
-def open_dataset(uri: str | os.PathLike, *, cache_dir: str | os.PathLike | None = None) -> Dataset:
+def open_dataset(
+    uri: str | os.PathLike,
+    *,
+    cache_dir: str | os.PathLike | None = None,
+    storage_options: dict[str, Any] | None = None,
+) -> Dataset:
     """Open a dataset from a local directory or any fsspec URL.
 
     Remote URLs (``hf://``, ``s3://`` …) read the manifest and episodes table first and fetch
-    shards only when a selection needs them.
+    shards only when a selection needs them (see :mod:`locodata.remote`); ``storage_options``
+    go to the remote filesystem (e.g. ``{"endpoint_url": ...}`` for an S3-compatible store).
     """
     text = os.fspath(uri)
     remote = "://" in text and not text.startswith("file://")
     if remote:
         from locodata.remote import open_remote
 
-        return open_remote(text, cache_dir=cache_dir)
+        return open_remote(text, cache_dir=cache_dir, storage_options=storage_options)
     fs, root = split_uri(text[len("file://"):] if text.startswith("file://") else text)
     manifest_path = f"{root}/{MANIFEST_NAME}"
     if not fs.exists(manifest_path):
         raise FormatError(f"{manifest_path}: no locodata manifest here")
-    with fs.open(manifest_path, "rb") as f:
-        manifest = parse_manifest(f.read(), manifest_path)
-    episodes = read_episodes_table(fs, f"{root}/{manifest.episodes_file.path}", manifest)
+    try:
+        with fs.open(manifest_path, "rb") as f:
+            raw = f.read()
+    except OSError as exc:
+        raise FormatError(f"{manifest_path}: cannot read ({exc.strerror or exc})") from None
+    manifest = parse_manifest(raw, manifest_path)
+    ep_path = f"{root}/{manifest.episodes_file.path}"
+    try:
+        episodes = read_episodes_table(fs, ep_path, manifest, verify_sha256=True)
+    except FormatError as exc:
+        try:
+            episodes = episodes_from_shards(fs, root, manifest)
+        except FormatError:
+            raise exc from None
+        warnings.warn(f"{exc} — using the episode records embedded in the shards instead (an"
+                      " interrupted commit; DatasetWriter(path, mode='append') repairs the file)",
+                      RuntimeWarning, stacklevel=2)
     return Dataset(text, fs, root, manifest, episodes)
 
 
-def read_episodes_table(fs: Any, path: str, manifest: Manifest) -> pa.Table:
-    """Read and sanity-check the episodes table against the manifest."""
+def episodes_from_shards(fs: Any, root: str, manifest: Manifest) -> pa.Table:
+    """Rebuild the episodes table from the records every local shard embeds in its metadata.
+
+    This is how a dataset interrupted between writing ``episodes.parquet`` and the manifest is
+    recovered: the manifest and the shards it lists are the committed state. The rebuilt table
+    is checked against the manifest's counts and shard row counts.
+
+    Raises:
+        FormatError: a view, a shard without embedded records, or records inconsistent with
+            the manifest.
+    """
+    where = f"{root}/{manifest.episodes_file.path}"
+    rows: list[dict[str, Any]] = []
+    for i, info in enumerate(manifest.shards):
+        if info.source is not None:
+            raise FormatError(f"{where}: a view's episodes table cannot be rebuilt from shards")
+        path = f"{root}/{info.path}"
+        try:
+            with fs.open(path, "rb") as f:
+                metadata = pq.read_schema(f).metadata or {}
+            records = json.loads(metadata[SHARD_EPISODES_KEY])
+        except FileNotFoundError:
+            raise FormatError(f"{path}: shard listed in the manifest is missing") from None
+        except (KeyError, ValueError, OSError, pa.ArrowInvalid):
+            raise FormatError(f"{path}: no readable embedded episode records") from None
+        for r in records:
+            r["shard"] = i  # compaction renumbers shards without rewriting kept ones
+        rows.extend(records)
+    rows.sort(key=lambda r: r.get("episode_index", -1))
+    try:
+        table = episode_rows_to_table(rows)
+    except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError, ValueError, KeyError) as exc:
+        raise FormatError(f"{where}: embedded episode records are malformed ({exc})") from None
+    lengths = primitive_numpy(table["length"])
+    covered = np.bincount(primitive_numpy(table["shard"]), weights=lengths,
+                          minlength=len(manifest.shards)) if len(table) else np.zeros(0)
+    if (
+        len(table) != manifest.counts.episodes
+        or int(lengths.sum()) != manifest.counts.frames
+        or any(int(c) != s.rows for c, s in zip(covered, manifest.shards))
+    ):
+        raise FormatError(f"{where}: the shards' embedded episode records do not match the manifest")
+    return table
+
+
+def read_episodes_table(
+    fs: Any, path: str, manifest: Manifest, *, verify_sha256: bool = False
+) -> pa.Table:
+    """Read and sanity-check the episodes table against the manifest.
+
+    Args:
+        verify_sha256: also compare the file's sha256 with ``manifest.episodes_file``.
+    """
     try:
         with fs.open(path, "rb") as f:
-            table = pq.read_table(f)
+            data = f.read()
+        if verify_sha256 and sha256_bytes(data) != manifest.episodes_file.sha256:
+            raise FormatError(f"{path}: sha256 does not match the manifest (modified, or an"
+                              " interrupted commit)")
+        table = pq.ParquetFile(pa.BufferReader(data)).read(use_threads=False)
     except FileNotFoundError:
         raise FormatError(f"{path}: episodes table is missing") from None
     except (pa.ArrowInvalid, OSError) as exc:
-        raise FormatError(f"{path}: unreadable episodes table ({' '.join(str(exc).split())})") from None
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise FormatError(f"{path}: unreadable episodes table ({first})") from None
     missing = [c for c in EPISODE_COLUMNS if c not in table.column_names]
     if missing:
         raise FormatError(f"{path}: missing column(s) {missing}")
+    nulls = [c for c in EPISODE_COLUMNS if c != "seed" and table[c].null_count]
+    if nulls:
+        raise FormatError(f"{path}: null values in column(s) {nulls}")
     if len(table) != manifest.counts.episodes:
         raise FormatError(
             f"{path}: {len(table)} episodes, the manifest says {manifest.counts.episodes}"
@@ -387,11 +611,11 @@ def read_episodes_table(fs: Any, path: str, manifest: Manifest) -> pa.Table:
                 table = table.set_column(table.schema.get_field_index(col), col, table[col].cast(typ))
             except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
                 raise FormatError(f"{path}: column '{col}' has type {table[col].type}, expected {typ}") from None
-    shards = table["shard"].to_numpy()
+    shards = primitive_numpy(table["shard"])
     if len(shards) and (shards.min() < 0 or shards.max() >= len(manifest.shards)):
         raise FormatError(f"{path}: an episode points at a shard the manifest does not list")
-    lengths = table["length"].to_numpy()
-    offsets = table["row_offset"].to_numpy()
+    lengths = primitive_numpy(table["length"])
+    offsets = primitive_numpy(table["row_offset"])
     if len(lengths) and (lengths.min() <= 0 or offsets.min() < 0):
         raise FormatError(f"{path}: episode lengths must be positive and row offsets non-negative")
     rows = np.array([s.rows for s in manifest.shards], np.int64)

@@ -20,7 +20,7 @@ from locodata.tables import arrow_to_numpy
 if TYPE_CHECKING:
     from locodata.reader import Dataset
 
-QUANTILE_SAMPLE = 200_000
+QUANTILE_SAMPLE = 50_000
 STD_FLOOR = 1e-6
 
 
@@ -31,7 +31,7 @@ class _Acc:
         self.sumsq = np.zeros(width)
         self.min = np.full(width, np.inf)
         self.max = np.full(width, -np.inf)
-        self.stride = max(1, expected // QUANTILE_SAMPLE)
+        self.stride = max(1, -(-expected // QUANTILE_SAMPLE))  # at most QUANTILE_SAMPLE kept
         self.sample: list[np.ndarray] = []
         self._seen = 0
 
@@ -45,7 +45,7 @@ class _Acc:
         self.min = np.minimum(self.min, x64.min(0))
         self.max = np.maximum(self.max, x64.max(0))
         first = (-self._seen) % self.stride
-        self.sample.append(x64[first :: self.stride])
+        self.sample.append(x64[first :: self.stride].astype(np.float32))
         self._seen += len(x64)
 
     def result(self) -> dict[str, Any]:

@@ -63,17 +63,54 @@ def numpy_to_arrow(values: np.ndarray, spec: FeatureSpec) -> pa.Array:
     return pa.FixedSizeListArray.from_arrays(flat, spec.shape[0])
 
 
+_NUMPY_OF_ARROW = {
+    pa.float32(): np.dtype(np.float32),
+    pa.float64(): np.dtype(np.float64),
+    pa.int64(): np.dtype(np.int64),
+    pa.int32(): np.dtype(np.int32),
+    pa.int16(): np.dtype(np.int16),
+    pa.int8(): np.dtype(np.int8),
+    pa.uint64(): np.dtype(np.uint64),
+    pa.uint32(): np.dtype(np.uint32),
+    pa.uint16(): np.dtype(np.uint16),
+    pa.uint8(): np.dtype(np.uint8),
+}
+
+
+def primitive_numpy(column: pa.ChunkedArray | pa.Array) -> np.ndarray:
+    """A numeric arrow column as numpy: a zero-copy (read-only) view of its buffer when it has
+    one chunk and no nulls. Unlike ``to_numpy`` this never imports pandas (~40 MB resident)."""
+    if isinstance(column, pa.ChunkedArray):
+        if column.num_chunks != 1:
+            dtype = _NUMPY_OF_ARROW.get(column.type)
+            if column.num_chunks == 0 and dtype is not None:
+                return np.zeros(0, dtype)
+            return np.concatenate([primitive_numpy(c) for c in column.chunks])
+        column = column.chunk(0)
+    dtype = _NUMPY_OF_ARROW.get(column.type)
+    if dtype is None or column.null_count:
+        return column.to_numpy(zero_copy_only=False)
+    if len(column) == 0:
+        return np.zeros(0, dtype)
+    return np.frombuffer(column.buffers()[1], dtype=dtype, count=len(column),
+                         offset=column.offset * dtype.itemsize)
+
+
 def arrow_to_numpy(column: pa.ChunkedArray | pa.Array, spec: FeatureSpec) -> np.ndarray:
     """Arrow column -> [N] or [N, d] numpy (zero-copy for a single chunk without nulls)."""
     if isinstance(column, pa.ChunkedArray):
         column = column.combine_chunks() if column.num_chunks != 1 else column.chunk(0)
     if not spec.shape:
-        return column.to_numpy(zero_copy_only=False)
+        return primitive_numpy(column)
     width = spec.shape[0]
     if isinstance(column, pa.ListArray | pa.LargeListArray):
         column = column.cast(pa.list_(column.type.value_type, width))
-    values = column.flatten() if column.offset else column.values
-    arr = values.to_numpy(zero_copy_only=False)
+    values = column.values
+    if column.null_count:
+        values = column.flatten()
+    elif column.offset or len(values) != len(column) * width:  # a slice: only its own values
+        values = values.slice(column.offset * width, len(column) * width)
+    arr = primitive_numpy(values)
     return arr.reshape(-1, width)
 
 

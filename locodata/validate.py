@@ -18,10 +18,15 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from locodata.errors import LocoDataError
-from locodata.features import FRAME_COLUMNS
-from locodata.io import MANIFEST_NAME, sha256_bytes, split_uri
+from locodata.features import FRAME_COLUMNS, REQUIRED_FEATURES
+from locodata.io import DATA_DIR, MANIFEST_NAME, check_relative, sha256_bytes, split_uri
 from locodata.models import Manifest
-from locodata.reader import parse_manifest, resolve_source, read_episodes_table
+from locodata.reader import (
+    episodes_from_shards,
+    parse_manifest,
+    read_episodes_table,
+    resolve_source,
+)
 from locodata.tables import EPISODE_COLUMNS, arrow_to_numpy, arrow_type
 
 TIMESTAMP_TOL = 1e-6
@@ -105,24 +110,76 @@ def validate(uri: str | os.PathLike, *, deep: bool = False) -> list[Problem]:
 
 
 def _check_all(rep: _Report, fs: Any, root: str, manifest: Manifest, deep: bool) -> None:
-    ep_path = manifest.episodes_file.path
-    try:
-        ep_raw = _read_bytes(fs, f"{root}/{ep_path}")
-    except FileNotFoundError:
-        rep.error(ep_path, "missing")
-        return
-    if sha256_bytes(ep_raw) != manifest.episodes_file.sha256:
-        rep.error(ep_path, "sha256 does not match the manifest (modified, or an interrupted commit)")
-    try:
-        episodes = read_episodes_table(fs, f"{root}/{ep_path}", manifest)
-    except LocoDataError as exc:
-        rep.error(ep_path, str(exc).split(": ", 1)[-1])
+    _check_manifest(rep, manifest)
+    episodes = _episodes_table(rep, fs, root, manifest)
+    if episodes is None:
         return
     _check_episodes(rep, manifest, episodes)
     sources = _check_sources(rep, manifest, root)
-    for i, shard in enumerate(manifest.shards):
+    for i in range(len(manifest.shards)):
         _check_shard(rep, fs, root, manifest, episodes, i, sources)
     _check_stats(rep, fs, root, manifest, deep)
+    _check_unlisted_files(rep, fs, root, manifest)
+
+
+def _check_manifest(rep: _Report, manifest: Manifest) -> None:
+    """Rules on the manifest alone: required features, names, robot keys and model paths."""
+    for name, want in REQUIRED_FEATURES.items():
+        have = manifest.features.get(name)
+        if have is None:
+            rep.error(MANIFEST_NAME, f"required feature '{name}' is missing from the feature table")
+        elif (have.dtype, have.shape) != (want.dtype, want.shape):
+            rep.error(MANIFEST_NAME, f"required feature '{name}' is {have.dtype}{have.shape},"
+                      f" the format says {want.dtype}{want.shape}", column=name)
+    for name in manifest.features:
+        if name in FRAME_COLUMNS:
+            rep.error(MANIFEST_NAME, f"feature name '{name}' is reserved for a frame column")
+    for key, spec in manifest.robots.items():
+        if key != spec.id:
+            rep.error(MANIFEST_NAME, f"robots['{key}'] holds the spec of robot '{spec.id}'")
+        if spec.model.path is not None:
+            try:
+                check_relative(spec.model.path, what=f"robot '{key}' model")
+            except LocoDataError as exc:
+                rep.error(MANIFEST_NAME, str(exc))
+
+
+def _episodes_table(rep: _Report, fs: Any, root: str, manifest: Manifest) -> pa.Table | None:
+    """The episodes table to check against; recovered from the shards after an interrupted
+    commit (a warning), else read from disk even if it does not match (an error)."""
+    ep_path = manifest.episodes_file.path
+    try:
+        return read_episodes_table(fs, f"{root}/{ep_path}", manifest, verify_sha256=True)
+    except LocoDataError as exc:
+        problem = str(exc).split(": ", 1)[-1]
+    if not manifest.is_view:
+        try:
+            table = episodes_from_shards(fs, root, manifest)
+        except LocoDataError:
+            table = None
+        if table is not None:
+            rep.warn(ep_path, f"{problem}; recovered the committed episodes from the records in"
+                     " the shards (reopening with DatasetWriter(path, mode='append') rewrites it)")
+            return table
+    rep.error(ep_path, problem)
+    try:
+        return read_episodes_table(fs, f"{root}/{ep_path}", manifest)
+    except LocoDataError:
+        return None
+
+
+def _check_unlisted_files(rep: _Report, fs: Any, root: str, manifest: Manifest) -> None:
+    """Shards and temp files the manifest does not list (left by an interrupted writer)."""
+    listed = {s.path for s in manifest.shards if s.source is None}
+    try:
+        names = [p.rsplit("/", 1)[-1] for p in fs.ls(f"{root}/{DATA_DIR}", detail=False)]
+    except (FileNotFoundError, NotADirectoryError, OSError):
+        return
+    for name in sorted(names):
+        if f"{DATA_DIR}/{name}" not in listed and (name.endswith(".parquet") or
+                                                   name.endswith(".tmp")):
+            rep.warn(f"{DATA_DIR}/{name}", "not listed in the manifest (left by an interrupted"
+                     " writer; readers ignore it, the next writer removes it)")
 
 
 def _check_episodes(rep: _Report, manifest: Manifest, episodes: pa.Table) -> None:
@@ -210,7 +267,7 @@ def _check_shard(
         rep.error(name, "sha256 does not match the manifest")
         return
     try:
-        table = pq.read_table(pa.BufferReader(data))
+        table = pq.read_table(pa.BufferReader(data), use_threads=False)
     except Exception as exc:  # noqa: BLE001
         rep.error(name, f"not a readable parquet file ({exc})")
         return

@@ -69,6 +69,8 @@ from locodata.tables import (
 from locodata.terrain import TerrainSpec
 
 LOCK_NAME = ".locodata.lock"
+#: A commit that leaves this many small shards merges them (keeps manifests and commits small).
+COMPACT_AFTER_SMALL_SHARDS = 64
 TERMINAL_REASONS = {"fall", "success", "terminated", "contact", "tilt", "error"}
 WriteMode = Literal["create", "append", "overwrite"]
 
@@ -107,7 +109,8 @@ class DatasetWriter:
 
     Args:
         path: dataset directory (local).
-        fps: control rate of the frames (Hz).
+        fps: control rate of the frames (Hz); default 50 for a new dataset, the stored rate
+            when appending (a different value is refused).
         robots: RobotSpecs or registered ids of every robot that will appear.
         features: optional feature names (see ``locodata.features.OPTIONAL_FEATURES``) or a
             full ``{name: FeatureSpec}`` table added to the required ones.
@@ -122,7 +125,7 @@ class DatasetWriter:
         self,
         path: str | os.PathLike,
         *,
-        fps: float = 50.0,
+        fps: float | None = None,
         robots: Iterable[RobotSpec | str] = (),
         features: Iterable[str] | Mapping[str, FeatureSpec] | None = None,
         name: str | None = None,
@@ -151,67 +154,77 @@ class DatasetWriter:
         self._closed = False
         self._committed_here = 0
 
-        existing = (self.root / MANIFEST_NAME).exists()
-        if mode == "create" and existing:
+        if mode not in ("create", "append", "overwrite"):
+            raise WriterError(f"{self.root}: unknown mode '{mode}' (create, append, overwrite)")
+        if fps is not None and not (np.isfinite(fps) and fps > 0):
+            raise WriterError(f"{self.root}: fps must be a positive number, got {fps}")
+        if mode == "create" and (self.root / MANIFEST_NAME).exists():
             raise WriterError(f"{self.root}: a dataset exists already (use mode='append')")
         if mode == "overwrite" and self.root.exists():
+            if self.root.is_dir() and not (self.root / MANIFEST_NAME).exists() and any(
+                self.root.iterdir()
+            ):
+                raise WriterError(f"{self.root}: not a locodata dataset; refusing to overwrite it")
             shutil.rmtree(self.root)
-            existing = False
-        self.root.mkdir(parents=True, exist_ok=True)
+        if self.root.exists() and not self.root.is_dir():
+            raise WriterError(f"{self.root}: exists and is not a directory")
 
         specs = {}
         for r in robots:
             spec = r if isinstance(r, RobotSpec) else registry.get(r)
             specs[spec.id] = spec
-        if existing:
-            with dataset_lock(self.root):
-                manifest = repair(self.root)
-            self.fps = manifest.fps
-            if abs(fps - manifest.fps) > 1e-9 and fps != 50.0:
-                raise WriterError(f"{self.root}: fps {fps} differs from the dataset's {manifest.fps}")
-            self.features = dict(manifest.features)
-            new_feats = feature_table(features) if features is not None else self.features
-            if set(new_feats) != set(self.features):
-                raise WriterError(
-                    f"{self.root}: features {sorted(new_feats)} differ from the dataset's"
-                    f" {sorted(self.features)}"
-                )
-            self.robots = dict(manifest.robots)
-            for rid, spec in specs.items():
-                if rid in self.robots and self.robots[rid] != spec:
-                    raise RobotError(f"{self.root}: robot '{rid}' differs from the stored spec")
-                self.robots[rid] = spec
-            self._meta = {
-                "name": manifest.name,
-                "description": manifest.description,
-                "license": manifest.license,
-                "created": manifest.created,
-                "provenance": manifest.provenance,
-                "extra": manifest.extra,
-                "roles": manifest.roles,
-                "setting": manifest.setting,
-            }
-        else:
-            if fps <= 0:
-                raise WriterError(f"fps must be positive, got {fps}")
-            self.fps = float(fps)
-            self.features = feature_table(features)
-            self.robots = specs
-            self._meta = {
-                "name": name or self.root.name,
-                "description": description,
-                "license": license,
-                "created": _now(),
-                "provenance": provenance,
-                "extra": dict(extra or {}),
-                "roles": None,
-                "setting": None,
-                "fps": self.fps,
-            }
-            with dataset_lock(self.root):
-                if not (self.root / MANIFEST_NAME).exists():
-                    self._write_empty()
+        new_features = feature_table(features) if features is not None else None
+        for fname in new_features or {}:
+            if fname in FRAME_COLUMNS or not fname.isidentifier():
+                raise WriterError(f"{self.root}: '{fname}' cannot be a feature name (reserved"
+                                  " or not an identifier)")
+        # decided under the lock, so two processes creating one dataset agree on who made it
+        with dataset_lock(self.root):
+            if (self.root / MANIFEST_NAME).exists():
+                if mode == "create":  # another process created it since the check above
+                    raise WriterError(f"{self.root}: a dataset exists already (use mode='append')")
+                self._adopt(repair(self.root), specs, new_features, fps)
+            else:
+                self.fps = float(fps or 50.0)
+                self.features = new_features or feature_table(None)
+                self.robots = specs
+                self._meta = {
+                    "name": name or self.root.name,
+                    "description": description,
+                    "license": license,
+                    "created": _now(),
+                    "provenance": provenance,
+                    "extra": dict(extra or {}),
+                    "roles": None,
+                    "setting": None,
+                    "fps": self.fps,
+                }
+                self._write_empty()
         self._schema = frame_schema(self.features)
+
+    def _adopt(
+        self,
+        manifest: Manifest,
+        specs: Mapping[str, RobotSpec],
+        features: Mapping[str, FeatureSpec] | None,
+        fps: float | None,
+    ) -> None:
+        """Continue an existing dataset: check the requested fps, features and robots."""
+        if fps is not None and abs(fps - manifest.fps) > 1e-9:
+            raise WriterError(f"{self.root}: fps {fps} differs from the dataset's {manifest.fps}")
+        self.fps = manifest.fps
+        self.features = dict(manifest.features)
+        if features is not None and set(features) != set(self.features):
+            raise WriterError(
+                f"{self.root}: features {sorted(features)} differ from the dataset's"
+                f" {sorted(self.features)}"
+            )
+        self.robots = dict(manifest.robots)
+        for rid, spec in specs.items():
+            if rid in self.robots and self.robots[rid] != spec:
+                raise RobotError(f"{self.root}: robot '{rid}' differs from the stored spec")
+            self.robots[rid] = spec
+        self._meta = _meta_of(manifest)
 
     # ----------------------------------------------------------------------------- episodes
     def add_robot(self, spec: RobotSpec | str) -> RobotSpec:
@@ -273,13 +286,18 @@ class DatasetWriter:
         missing = [k for k in self.features if k not in signals]
         unknown = [k for k in signals if k not in self.features]
         if unknown:
-            raise WriterError(f"add_steps: unknown feature(s) {unknown} (declared: {list(self.features)})")
+            raise WriterError(f"add_steps at step {ep.length}: unknown feature(s) {unknown}"
+                              f" (declared: {list(self.features)})")
         if missing:
-            raise WriterError(f"add_steps: missing feature(s) {missing}")
+            raise WriterError(f"add_steps at step {ep.length}: missing feature(s) {missing}")
         n = None
         checked = {}
         for name, spec in self.features.items():
-            arr = np.asarray(signals[name])
+            try:
+                arr = np.asarray(signals[name])
+            except (ValueError, TypeError) as exc:
+                raise WriterError(f"feature '{name}' at step {ep.length}: not an array"
+                                  f" ({' '.join(str(exc).split())})") from None
             if arr.dtype.kind not in "fiub":
                 raise WriterError(
                     f"feature '{name}' at step {ep.length}: dtype {arr.dtype} is not numeric"
@@ -299,16 +317,7 @@ class DatasetWriter:
                 raise WriterError(
                     f"add_steps: feature '{name}' has {arr.shape[0]} steps, others have {n}"
                 )
-            if arr.dtype.kind == "f":
-                bad = ~np.isfinite(arr)
-                if bad.any():
-                    where = np.argwhere(bad)[0]
-                    step = ep.length + int(where[0])
-                    elem = f" element {int(where[1])}" if arr.ndim > 1 else ""
-                    raise WriterError(
-                        f"feature '{name}' at step {step}{elem}: value {arr[tuple(where)]} is not finite"
-                    )
-            checked[name] = np.ascontiguousarray(arr, dtype=np.dtype(spec.dtype))
+            checked[name] = _cast_checked(arr, np.dtype(spec.dtype), name, ep.length)
         for name, arr in checked.items():
             ep.columns[name].append(arr)
         ep.length += int(n or 0)
@@ -351,8 +360,9 @@ class DatasetWriter:
         if not self._pending:
             return
         with dataset_lock(self.root):
-            manifest = _read_manifest(self.root)
-            episodes = pq.read_table(self.root / EPISODES_NAME) if manifest.counts.episodes else None
+            manifest = repair(self.root)  # another writer may have died mid-commit
+            ep_file = self.root / manifest.episodes_file.path
+            episodes = pq.read_table(ep_file) if manifest.counts.episodes else None
             next_ep = manifest.counts.episodes
             next_shard = _next_shard_number(self.root, manifest)
             groups = _group_by_size(self._pending, self.shard_size_bytes)
@@ -367,10 +377,11 @@ class DatasetWriter:
                 new_shards.append(info)
             table = episode_rows_to_table(new_rows)
             if episodes is not None:
-                table = pa.concat_tables([episodes.select(EPISODE_SCHEMA.names).cast(EPISODE_SCHEMA), table])
+                old = episodes.select(EPISODE_SCHEMA.names).cast(EPISODE_SCHEMA)
+                table = pa.concat_tables([old, table])
             robots = dict(manifest.robots)
             robots.update(self.robots)
-            _write_tables(
+            manifest = _write_tables(
                 self.root,
                 manifest,
                 table,
@@ -379,6 +390,10 @@ class DatasetWriter:
                 meta=self._meta,
                 features=self.features,
             )
+            small = sum(s.source is None and s.bytes < self.shard_size_bytes // 2
+                        for s in manifest.shards)
+            if self.compact_on_close and small >= COMPACT_AFTER_SMALL_SHARDS:
+                compact(self.root, self.shard_size_bytes)
         self._committed_here += len(self._pending)
         self._pending = []
         self._pending_bytes = 0
@@ -464,6 +479,31 @@ class DatasetWriter:
 
 
 # ----------------------------------------------------------------------------- module level
+def _cast_checked(arr: np.ndarray, dtype: np.dtype, name: str, first_step: int) -> np.ndarray:
+    """Cast ``[T, ...]`` values to the feature's dtype, refusing non-finite floats and values
+    the cast would change (fractions or out-of-range numbers into ints, overflow to inf)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        out = np.ascontiguousarray(arr, dtype=dtype)
+        if dtype.kind == "f":
+            bad = ~np.isfinite(out)
+        elif dtype.kind in "iu":
+            bad = out != arr
+        else:
+            return out
+    if bad.any():
+        where = tuple(int(i) for i in np.argwhere(bad)[0])
+        value = arr[where]
+        if dtype.kind in "iu":
+            problem = f"is not representable as {dtype}"
+        else:
+            problem = "is not finite" if not np.isfinite(value) else f"overflows {dtype}"
+        elem = f" element {where[1]}" if len(where) > 1 else ""
+        raise WriterError(
+            f"feature '{name}' at step {first_step + where[0]}{elem}: value {value} {problem}"
+        )
+    return out
+
+
 def _parquet_bytes(table: pa.Table) -> bytes:
     sink = pa.BufferOutputStream()
     pq.write_table(table, sink, compression="zstd", row_group_size=256 * 1024,
@@ -555,6 +595,10 @@ def repair(root: Path) -> Manifest:
     from the shards' embedded episode records when it does not match the manifest. Call with
     the dataset lock held.
     """
+    import fsspec
+
+    from locodata.reader import episodes_from_shards
+
     manifest = _read_manifest(root)
     for tmp in list(root.glob(".*.tmp")) + list((root / DATA_DIR).glob(".*.tmp")):
         tmp.unlink(missing_ok=True)
@@ -562,19 +606,16 @@ def repair(root: Path) -> Manifest:
     for shard in (root / DATA_DIR).glob("shard-*.parquet"):
         if f"{DATA_DIR}/{shard.name}" not in referenced:
             shard.unlink()
-    ep_path = root / EPISODES_NAME
+    ep_path = root / manifest.episodes_file.path
     if not ep_path.exists() or sha256_file(ep_path) != manifest.episodes_file.sha256:
-        rows: list[dict[str, Any]] = []
-        for shard in manifest.shards:
-            if shard.source is not None:
-                raise FormatError(f"{ep_path}: cannot rebuild the episodes table of a view")
-            md = pq.read_schema(root / shard.path).metadata or {}
-            rows.extend(json.loads(md[SHARD_EPISODES_KEY]))
-        table = episode_rows_to_table(rows)
+        table = episodes_from_shards(fsspec.filesystem("file"), str(root), manifest)
         ep_bytes = _parquet_bytes(table)
-        if sha256_bytes(ep_bytes) != manifest.episodes_file.sha256:
-            raise FormatError(f"{ep_path}: cannot be rebuilt to match the manifest")
         atomic_write_bytes(ep_path, ep_bytes)
+        info = FileInfo(path=manifest.episodes_file.path, rows=len(table), bytes=len(ep_bytes),
+                        sha256=sha256_bytes(ep_bytes))
+        if info != manifest.episodes_file:
+            manifest = manifest.model_copy(update={"episodes_file": info})
+            write_manifest(root, manifest)
     return manifest
 
 
@@ -671,6 +712,8 @@ def finalize(root: Path) -> Manifest:
 
     ds = open_dataset(root)
     stats = compute_stats(ds)
+    if ds.manifest.stats is not None:  # a crash below then leaves "no stats", not a mismatch
+        write_manifest(root, ds.manifest.model_copy(update={"stats": None}))
     data = atomic_write_json(root / STATS_NAME, stats)
     manifest = ds.manifest.model_copy(
         update={"stats": StatsInfo(path=STATS_NAME, sha256=sha256_bytes(data), frames=ds.num_frames)}

@@ -31,7 +31,9 @@ def main(argv: list[str] | None = None) -> int:
     from locodata.errors import LocoDataError
 
     try:
-        app(args=argv, standalone_mode=False)
+        result = app(args=argv, standalone_mode=False)
+        if isinstance(result, int) and not isinstance(result, bool):
+            return result  # typer.Exit(code) comes back as the return value here
     except LocoDataError as exc:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 1
@@ -41,17 +43,33 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as exc:
         return int(exc.code or 0)
     except Exception as exc:  # click usage errors and aborts
-        import click
-
-        if isinstance(exc, click.exceptions.ClickException):
+        usage, exits, aborts = _click_exception_types()
+        if isinstance(exc, usage):
             exc.show()
             return exc.exit_code
-        if isinstance(exc, click.exceptions.Exit):
+        if isinstance(exc, exits):
             return exc.exit_code
-        if isinstance(exc, click.exceptions.Abort):
+        if isinstance(exc, aborts):
             return 1
         raise
     return 0
+
+
+def _click_exception_types() -> tuple[tuple[type, ...], tuple[type, ...], tuple[type, ...]]:
+    """Usage-error, exit and abort classes of click and of the click copy newer typer vendors."""
+    import importlib
+
+    modules = []
+    for name in ("click.exceptions", "typer._click.exceptions", "typer.exceptions"):
+        try:
+            modules.append(importlib.import_module(name))
+        except ImportError:
+            continue
+
+    def collect(attr: str) -> tuple[type, ...]:
+        return tuple(getattr(m, attr) for m in modules if isinstance(getattr(m, attr, None), type))
+
+    return collect("ClickException"), collect("Exit"), collect("Abort")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,0 +1,135 @@
+"""The run directory a training writes and a :class:`~locodata.bc.policy.Policy` loads.
+
+``RUN/`` holds:
+
+==========================  =====================================================================
+``config.json``             model and training configuration, layout, action names, dataset info
+``layout.json``             the observation layout (``Layout.to_dict()``)
+``stats.json``              the dataset statistics the observations are normalised with (global)
+``model.safetensors``       network weights, ``loss.log_sigma``, ``obs_mean`` / ``obs_std``
+``optimizer.safetensors``   Adam state (for ``--resume``)
+``trainer.json``            progress: epochs done, updates, frames, seconds (written last)
+``metrics.jsonl``           one line per logged epoch
+``report.json``             the final report
+``policy.onnx``             after ``locodata export RUN --onnx``
+==========================  =====================================================================
+
+Every file is written to a temporary name and renamed, and ``trainer.json`` is written after the
+weights, each carrying the epoch, so an interrupted save is detected on resume.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from locodata.errors import FormatError, LocoDataError
+
+RUN_FORMAT = "locodata-bc-run"
+RUN_VERSION = 1
+CONFIG_NAME = "config.json"
+LAYOUT_NAME = "layout.json"
+STATS_NAME = "stats.json"
+WEIGHTS_NAME = "model.safetensors"
+OPTIMIZER_NAME = "optimizer.safetensors"
+TRAINER_NAME = "trainer.json"
+METRICS_NAME = "metrics.jsonl"
+REPORT_NAME = "report.json"
+ONNX_NAME = "policy.onnx"
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def write_json(path: str | os.PathLike, obj: Any) -> None:
+    """Write JSON atomically (indent 2, sorted keys off)."""
+    _atomic_write_bytes(Path(path), (json.dumps(obj, indent=2, default=_json_default) + "\n")
+                        .encode())
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def read_json(path: str | os.PathLike) -> Any:
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise LocoDataError(f"{path}: missing") from None
+    except ValueError as exc:
+        raise FormatError(f"{path}: not valid JSON ({exc})") from None
+
+
+def save_tensors(path: str | os.PathLike, tensors: dict[str, torch.Tensor],
+                 metadata: dict[str, str] | None = None) -> None:
+    """safetensors file, written atomically."""
+    from safetensors.torch import save
+
+    flat = {k: v.detach().contiguous().cpu() for k, v in tensors.items()}
+    _atomic_write_bytes(Path(path), save(flat, metadata=metadata))
+
+
+def load_tensors(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
+    """``(tensors, metadata)`` of a safetensors file."""
+    from safetensors import safe_open
+
+    path = Path(path)
+    if not path.exists():
+        raise LocoDataError(f"{path}: missing")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+            return {k: f.get_tensor(k) for k in f.keys()}, meta
+    except Exception as exc:  # safetensors raises its own error types
+        raise FormatError(f"{path}: not a readable safetensors file ({exc})") from None
+
+
+def optimizer_tensors(opt: torch.optim.Optimizer, names: dict[int, str]) -> dict[str, torch.Tensor]:
+    """Flatten Adam's per-parameter state as ``{param_name/key: tensor}``."""
+    out = {}
+    for group in opt.param_groups:
+        for p in group["params"]:
+            for key, val in opt.state.get(p, {}).items():
+                out[f"{names[id(p)]}/{key}"] = torch.as_tensor(val)
+    return out
+
+
+def restore_optimizer(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor],
+                      names: dict[int, str]) -> None:
+    """Inverse of :func:`optimizer_tensors`."""
+    for group in opt.param_groups:
+        for p in group["params"]:
+            prefix = names[id(p)] + "/"
+            state = {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
+            if state:
+                opt.state[p] = {k: v.clone() for k, v in state.items()}
+
+
+def check_run_dir(run: str | os.PathLike) -> Path:
+    """The run directory, or a one-line error when it is not one."""
+    path = Path(run)
+    if not (path / CONFIG_NAME).exists():
+        raise LocoDataError(f"{path}: not a locodata training run (no {CONFIG_NAME})")
+    cfg = read_json(path / CONFIG_NAME)
+    if cfg.get("format") != RUN_FORMAT:
+        raise FormatError(f"{path / CONFIG_NAME}: not a {RUN_FORMAT} config")
+    if int(cfg.get("version", 0)) > RUN_VERSION:
+        raise FormatError(f"{path / CONFIG_NAME}: run format version {cfg['version']} is newer"
+                          f" than this locodata ({RUN_VERSION})")
+    return path

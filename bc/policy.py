@@ -1,0 +1,285 @@
+"""Run a trained policy online: raw robot signals in, action out, one control step at a time.
+
+Example (driving an environment at 50 Hz)::
+
+    policy = Policy.load("runs/a")                 # or backend="onnx" after `locodata export`
+    policy.reset()
+    obs = env.reset()
+    while True:
+        action = policy.step({
+            "joint_pos": obs["joint_pos"],           # (12,) rad
+            "joint_vel": obs["joint_vel"],           # (12,) rad/s
+            "projected_gravity": obs["projected_gravity"],   # (3,)
+            "base_ang_vel": obs["base_ang_vel"],     # (3,) rad/s
+            "command": obs["command"],               # (3,) vx, vy, wz
+        })                                           # -> (12,) (q_target - q_default) / scale
+        obs = env.step(action)
+
+The policy remembers its own previous actions (the layout's ``a_{t-1}``, ``a_{t-2}``) and both
+attention histories; call :meth:`Policy.reset` at every episode start. Every array may carry a
+leading ``[N]`` dimension to drive ``N`` environments at once (``Policy.load(run, num_envs=N)``;
+``reset(env_ids)`` resets some of them). A ready layout vector (``[D]`` or ``[N, D]``, raw, not
+normalised) is accepted instead of the dict.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from locodata.bc import checkpoint as ck
+from locodata.errors import LocoDataError
+from locodata.layouts import ROBOT_ENCODING, Layout
+from locodata.models import RobotSpec
+
+BACKENDS = ("torch", "onnx")
+
+
+class ObservationBuilder:
+    """Builds a layout's raw observation vector online from per-step signals.
+
+    Lagged terms read this builder's own history (zero before the episode start, as in
+    :meth:`Layout.compute`); ``action`` terms read the actions passed to :meth:`record_action`.
+
+    Args:
+        layout: the observation layout.
+        widths: width of every term (``layout.widths(features)``).
+        robot: needed for ``robot_encoding`` and ``relative_to_default`` terms.
+        num_envs: N.
+    """
+
+    def __init__(self, layout: Layout, widths: Sequence[int], robot: RobotSpec | None = None,
+                 num_envs: int = 1) -> None:
+        self.layout, self.widths, self.num_envs = layout, list(widths), num_envs
+        self.dim = sum(self.widths)
+        needs_robot = [t.label for t in layout.terms
+                       if t.feature == ROBOT_ENCODING or t.relative_to_default]
+        if needs_robot and robot is None:
+            raise LocoDataError(f"layout '{layout.name}' needs the robot ({needs_robot[0]}):"
+                                " pass robot=... to Policy.load or reset")
+        for t in layout.terms:
+            if t.feature == "action" and t.lag == 0:
+                raise LocoDataError(f"layout '{layout.name}': the current action cannot be an"
+                                    " input")
+        self.robot = robot
+        self.width_of: dict[str, int] = {}
+        self.max_lag: dict[str, int] = {}
+        for t, w in zip(layout.terms, self.widths):
+            if t.feature != ROBOT_ENCODING:
+                self.width_of[t.feature] = w
+                self.max_lag[t.feature] = max(self.max_lag.get(t.feature, 0), t.lag)
+        self.signals = [f for f in self.width_of if f != "action"]
+        # newest last; signals keep lag+1 frames (the current one), actions keep lag frames
+        self.history = {
+            f: np.zeros((num_envs, self.max_lag[f] + (f != "action"), w), np.float32)
+            for f, w in self.width_of.items()
+        }
+        self.count = np.zeros(num_envs, np.int64)
+
+    def reset(self, env_ids: Sequence[int] | np.ndarray | None = None) -> None:
+        idx = slice(None) if env_ids is None else np.asarray(env_ids)
+        for h in self.history.values():
+            h[idx] = 0.0
+        self.count[idx] = 0
+
+    def _signal(self, obs: Mapping[str, Any], name: str) -> np.ndarray:
+        if name not in obs:
+            raise LocoDataError(f"obs_raw lacks '{name}' (the layout '{self.layout.name}' needs:"
+                                f" {', '.join(self.signals)})")
+        x = np.asarray(obs[name], np.float32)
+        w = self.width_of[name]
+        if x.shape == (w,) and self.num_envs == 1:
+            return x[None]
+        if x.shape != (self.num_envs, w):
+            want = f"({w},)" if self.num_envs == 1 else f"({self.num_envs}, {w})"
+            raise LocoDataError(f"obs_raw['{name}'] has shape {x.shape}, expected {want}")
+        return x
+
+    def build(self, obs: Mapping[str, Any]) -> np.ndarray:
+        """Push this step's signals and return the raw layout vectors ``[N, D]``."""
+        for f in self.signals:
+            x = self._signal(obs, f)
+            h = self.history[f]
+            h[:, :-1] = h[:, 1:]
+            h[:, -1] = x
+        out = np.zeros((self.num_envs, self.dim), np.float32)
+        col = 0
+        for t, w in zip(self.layout.terms, self.widths):
+            if t.feature == ROBOT_ENCODING:
+                out[:, col:col + w] = np.asarray(self.robot.encoding(), np.float32)
+            else:
+                h = self.history[t.feature]
+                back = t.lag if t.feature == "action" else t.lag + 1
+                val = h[:, h.shape[1] - back] * (self.count >= t.lag)[:, None]
+                if t.relative_to_default:
+                    val = val - np.asarray(self.robot.default_joint_pos, np.float32)
+                    val *= (self.count >= t.lag)[:, None]
+                out[:, col:col + w] = val
+            col += w
+        self.count += 1
+        return out
+
+    def record_action(self, action: np.ndarray) -> None:
+        """Remember the action just taken (read by the next steps' ``action`` terms)."""
+        if "action" in self.history and self.history["action"].shape[1]:
+            h = self.history["action"]
+            h[:, :-1] = h[:, 1:]
+            h[:, -1] = action
+
+
+def load_model(run: str | os.PathLike):
+    """``(model, config dict, obs_mean, obs_std)`` of a run (torch)."""
+    import torch
+
+    from locodata.bc.model import GroqLoco, GroqLocoConfig
+
+    path = ck.check_run_dir(run)
+    cfg = ck.read_json(path / ck.CONFIG_NAME)
+    weights, _ = ck.load_tensors(path / ck.WEIGHTS_NAME)
+    model = GroqLoco(GroqLocoConfig.from_dict(cfg["model"]))
+    state = {k[len("model."):]: v for k, v in weights.items() if k.startswith("model.")}
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as exc:
+        first = str(exc).splitlines()[0]
+        raise LocoDataError(f"{path / ck.WEIGHTS_NAME}: weights do not fit the config ({first})"
+                            ) from None
+    model.eval()
+    for p in model.parameters():
+        p.requires_grad_(False)
+    return model, cfg, weights["obs_mean"].to(torch.float32), weights["obs_std"].to(torch.float32)
+
+
+class Policy:
+    """A trained GRoQ-LoCO policy for online control (see the module docstring).
+
+    Use :meth:`load`; then :meth:`reset` at each episode start and :meth:`step` every control
+    step. ``action_names``, ``obs_names``, ``obs_dim``, ``action_dim`` and ``layout`` describe
+    the interface.
+    """
+
+    def __init__(self, run: Path, cfg: dict[str, Any], runner: Any, builder: ObservationBuilder,
+                 backend: str) -> None:
+        self.run, self.config, self.backend = run, cfg, backend
+        self._runner, self._builder = runner, builder
+        self.layout: Layout = builder.layout
+        self.obs_names: list[str] = list(cfg.get("obs_names", []))
+        self.action_names: list[str] = list(cfg["action_names"])
+        self.obs_dim, self.action_dim = builder.dim, len(self.action_names)
+        self.num_envs = builder.num_envs
+
+    @classmethod
+    def load(cls, run: str | os.PathLike, *, backend: str = "torch", num_envs: int = 1,
+             robot: str | RobotSpec | None = None, threads: int | None = 1) -> Policy:
+        """Load ``RUN/`` for ``num_envs`` environments.
+
+        Args:
+            run: the run directory written by ``locodata train``.
+            backend: ``torch`` (eager) or ``onnx`` (onnxruntime on ``RUN/policy.onnx``; run
+                ``locodata export RUN --onnx`` first).
+            num_envs: N, the leading dimension of batched inputs.
+            robot: robot id or spec, needed only by layouts with a robot encoding or
+                default-relative joints.
+            threads: CPU threads for inference (None: the backend's default).
+        """
+        if backend not in BACKENDS:
+            raise LocoDataError(f"unknown backend '{backend}' (torch, onnx)")
+        if num_envs <= 0:
+            raise LocoDataError("num_envs must be positive")
+        path = ck.check_run_dir(run)
+        cfg = ck.read_json(path / ck.CONFIG_NAME)
+        layout = Layout.from_dict(cfg["layout"])
+        spec = _robot(robot)
+        widths = _term_widths(layout, cfg)
+        builder = ObservationBuilder(layout, widths, spec, num_envs)
+        if backend == "torch":
+            runner: Any = _TorchRunner(path, num_envs, threads)
+        else:
+            from locodata.bc.export import OnnxRunner
+
+            runner = OnnxRunner(path / ck.ONNX_NAME, num_envs, threads)
+        return cls(path, cfg, runner, builder, backend)
+
+    def reset(self, env_ids: Sequence[int] | np.ndarray | None = None) -> None:
+        """Start a new episode (all environments, or just ``env_ids``)."""
+        self._builder.reset(env_ids)
+        self._runner.reset(env_ids)
+
+    def step(self, obs_raw: Mapping[str, Any] | np.ndarray) -> np.ndarray:
+        """One control step: the action (``[A]``, or ``[N, A]`` for batched input).
+
+        Args:
+            obs_raw: a dict of the raw signals the layout needs (``joint_pos``, ``joint_vel``,
+                ``projected_gravity``, ``base_ang_vel``, ``command`` for groq57), each ``[w]`` or
+                ``[N, w]``; or a raw layout vector ``[D]`` / ``[N, D]``.
+        """
+        if isinstance(obs_raw, Mapping):
+            batched = np.ndim(next(iter(obs_raw.values()), np.zeros(1))) == 2
+            vec = self._builder.build(obs_raw)
+        else:
+            vec = np.asarray(obs_raw, np.float32)
+            batched = vec.ndim == 2
+            if vec.shape not in ((self.obs_dim,), (self.num_envs, self.obs_dim)) or (
+                    vec.ndim == 1 and self.num_envs != 1):
+                want = (self.obs_dim,) if self.num_envs == 1 else (self.num_envs, self.obs_dim)
+                raise LocoDataError(f"observation vector has shape {vec.shape}, expected {want}"
+                                    f" (layout '{self.layout.name}')")
+            vec = vec.reshape(self.num_envs, self.obs_dim)
+            self._builder.count += 1
+        action = self._runner.step(vec)
+        self._builder.record_action(action)
+        return action if batched else action[0]
+
+
+def _robot(robot: str | RobotSpec | None) -> RobotSpec | None:
+    if robot is None or isinstance(robot, RobotSpec):
+        return robot
+    from locodata import robots
+
+    return robots.get(robot)
+
+
+def _term_widths(layout: Layout, cfg: dict[str, Any]) -> list[int]:
+    from locodata.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
+
+    widths = layout.widths({**REQUIRED_FEATURES, **OPTIONAL_FEATURES})
+    if sum(widths) != cfg["model"]["obs_dim"]:
+        raise LocoDataError(f"layout '{layout.name}' is {sum(widths)} wide but the model takes"
+                            f" {cfg['model']['obs_dim']}")
+    return widths
+
+
+class _TorchRunner:
+    """Torch eager execution of :class:`~locodata.bc.step.PolicyStep` with its state."""
+
+    def __init__(self, run: Path, num_envs: int, threads: int | None) -> None:
+        import torch
+
+        from locodata.bc.step import PolicyStep
+
+        if threads:
+            torch.set_num_threads(threads)
+        model, _, mean, std = load_model(run)
+        self.torch = torch
+        self.step_module = PolicyStep(model, mean, std).eval()
+        self.num_envs = num_envs
+        self.state = list(self.step_module.initial_state(num_envs))
+
+    def reset(self, env_ids: Any = None) -> None:
+        if env_ids is None:
+            self.state = list(self.step_module.initial_state(self.num_envs))
+            return
+        idx = self.torch.as_tensor(np.asarray(env_ids), dtype=self.torch.long)
+        with self.torch.inference_mode():
+            for s in self.state:
+                s[idx] = 0.0
+
+    def step(self, vec: np.ndarray) -> np.ndarray:
+        with self.torch.inference_mode():
+            out = self.step_module(self.torch.from_numpy(vec), *self.state)
+        self.state = list(out[1:])
+        return out[0].numpy()

@@ -1,0 +1,413 @@
+"""The paper's training procedure, on any locodata dataset.
+
+Each *epoch* samples ``batch`` whole episodes (``Loader.sample()``: padded to the longest, with
+masks), then walks time forward in chunks of ``tbptt`` (= T_u, 20) steps; after every chunk it takes
+an Adam step on the masked adaptive loss and truncates BPTT by detaching the carried state. During
+the first ``warmup`` (50) epochs the state is reset after every update. Observations are
+normalised with the dataset's global statistics, which are stored in the run.
+
+The chunk is evaluated in parallel (:meth:`GroqLoco.forward_chunk`); rows whose episode has ended
+are dropped from later chunks (the batch is ordered longest first), which changes nothing on the
+valid steps the loss sees.
+
+Example:
+    >>> from locodata.bc import TrainConfig, train
+    >>> report = train(TrainConfig(data="pool/", out="runs/a", steps=2000))   # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from locodata.bc import checkpoint as ck
+from locodata.bc.evaluate import action_mse, mean_action_mse
+from locodata.bc.loss import AdaptiveLoss
+from locodata.bc.model import ChunkState, GroqLoco, GroqLocoConfig
+from locodata.errors import LocoDataError, SelectionError
+
+# changing these on --resume would make the run something else
+FIXED_ON_RESUME = ("data", "batch", "window", "tbptt", "warmup", "lr", "seed", "layout",
+                   "robot_encoding", "delta", "model", "robot", "terrain", "skill", "success",
+                   "val_fraction", "world_size")
+
+
+@dataclass
+class TrainConfig:
+    """Everything a training run depends on (stored as ``config.json["train"]``).
+
+    Attributes:
+        data: dataset directory or URL.
+        out: the run directory to write.
+        steps: epochs to train (one epoch = one sampled batch, as in the paper).
+        batch: episodes per batch (B).
+        window: attention window W for both histories.
+        tbptt: steps per update and BPTT truncation (T_u).
+        warmup: epochs during which the state is reset after every update (E_w).
+        lr: Adam learning rate.
+        seed: sampling and initialisation seed.
+        layout: observation layout name.
+        robot_encoding: append the robot encoding (appendix-B ablation; layout ``groq57_robot``).
+        delta: adaptive-loss δ.
+        model: model overrides (``emb_dim``, ``heads``, ``gru_hidden``, ``mlp_hidden``, ...).
+        robot, terrain, skill, success: train on this selection of the dataset only.
+        val_fraction: hold out this fraction of episodes; the report gives their action MSE.
+        save_every: epochs between checkpoints.
+        log_every: epochs between metric lines.
+        threads: torch CPU threads (None: torch's default).
+        rank, world_size: this process's share of the episodes in a distributed job; with
+            ``world_size > 1`` a ``torch.distributed`` process group must be initialised and
+            gradients are averaged over it.
+    """
+
+    data: str
+    out: str
+    steps: int = 1000
+    batch: int = 400
+    window: int = 100
+    tbptt: int = 20
+    warmup: int = 50
+    lr: float = 1e-3
+    seed: int = 0
+    layout: str = "groq57"
+    robot_encoding: bool = False
+    delta: float = 0.5
+    model: dict[str, Any] = field(default_factory=dict)
+    robot: str | None = None
+    terrain: str | None = None
+    skill: str | None = None
+    success: bool | None = None
+    val_fraction: float = 0.0
+    save_every: int = 50
+    log_every: int = 10
+    threads: int | None = None
+    rank: int = 0
+    world_size: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "batch", "window", "tbptt", "save_every", "log_every"):
+            if int(getattr(self, name)) <= 0:
+                raise LocoDataError(f"train config: {name} must be positive")
+        if self.warmup < 0:
+            raise LocoDataError("train config: warmup must be >= 0")
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise LocoDataError("train config: val_fraction must be in [0, 1)")
+        if self.robot_encoding and self.layout == "groq57":
+            self.layout = "groq57_robot"
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})
+
+
+@dataclass
+class TrainReport:
+    """What :func:`train` returns (also written to ``RUN/report.json``)."""
+
+    run: str
+    epochs: int
+    updates: int
+    frames: int
+    seconds: float
+    frames_per_s: float
+    loss_first: float
+    loss_last: float
+    sigma: list[float]
+    action_names: list[str]
+    val_action_mse: float | None = None
+    val_baseline_mse: float | None = None
+    resumed_from: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+ProgressFn = Callable[[dict[str, Any]], None]
+
+
+def _select(ds: Any, cfg: TrainConfig) -> Any:
+    kw = {k: getattr(cfg, k) for k in ("robot", "terrain", "skill", "success")
+          if getattr(cfg, k) is not None}
+    for k in ("robot", "terrain", "skill"):
+        if k in kw:
+            kw[k] = [v for v in str(kw[k]).split(",") if v]
+    sub = ds.select(**kw) if kw else ds
+    if sub.num_episodes == 0:
+        what = ", ".join(f"{k}={v}" for k, v in kw.items()) or "all"
+        raise SelectionError(f"{ds.uri}: no episodes match the selection ({what})")
+    return sub
+
+
+def _grad_sync(params: list[torch.nn.Parameter], world_size: int) -> None:
+    if world_size == 1:
+        return
+    import torch.distributed as dist
+
+    for p in params:
+        if p.grad is None:
+            p.grad = torch.zeros_like(p)
+        dist.all_reduce(p.grad, op=dist.ReduceOp.SUM)
+        p.grad /= world_size
+
+
+class Trainer:
+    """One training run (see the module docstring); :func:`train` is the usual entry point."""
+
+    def __init__(self, cfg: TrainConfig, *, resume: bool = False) -> None:
+        import locodata
+        from locodata.layouts import get_layout
+        from locodata.stats import compute_stats, layout_normalization
+
+        self.out = Path(cfg.out)
+        self.resumed_from = 0
+        if resume:
+            cfg = self._resume_config(cfg)
+        elif (self.out / ck.TRAINER_NAME).exists():
+            raise LocoDataError(f"{self.out}: already holds a training run; pass --resume to"
+                                " continue it or choose another --out")
+        self.cfg = cfg
+        if cfg.world_size > 1:
+            import torch.distributed as dist
+
+            if not dist.is_available() or not dist.is_initialized():
+                raise LocoDataError(f"world_size={cfg.world_size} needs an initialised"
+                                    " torch.distributed process group (e.g. under torchrun)")
+        if cfg.threads:
+            torch.set_num_threads(int(cfg.threads))
+        self.layout = get_layout(cfg.layout)
+        if cfg.robot_encoding and "robot_encoding" not in [t.feature for t in self.layout.terms]:
+            raise SelectionError(f"layout '{cfg.layout}' has no robot_encoding term")
+        ds = _select(locodata.open(cfg.data), cfg)
+        self.val_ds = None
+        if cfg.val_fraction > 0:
+            val, train_ds = ds.split(cfg.val_fraction, seed=cfg.seed)
+            if train_ds.num_episodes == 0 or val.num_episodes == 0:
+                raise SelectionError(f"{cfg.data}: {ds.num_episodes} episode(s) cannot be split"
+                                     f" with val_fraction={cfg.val_fraction}")
+            self.val_ds, ds = val, train_ds
+        self.stats = ds.stats if ds.stats is not None else compute_stats(ds)
+        self.loader = locodata.Loader(ds, layout=self.layout, batch_size=cfg.batch,
+                                      mode="episodes", normalize=True, stats=self.stats,
+                                      seed=cfg.seed, rank=cfg.rank, world_size=cfg.world_size)
+        self.ds = ds
+        norm = layout_normalization(self.layout, self.stats)
+        self.obs_mean = np.concatenate([norm[t.label][0] for t in self.layout.terms])
+        self.obs_std = np.concatenate([norm[t.label][1] for t in self.layout.terms])
+        self.obs_names = self.layout.names(ds.features)
+        spec = ds.features["action"]
+        self.action_names = list(spec.names or [str(i) for i in range(spec.width)])
+        self.model_config = GroqLocoConfig.from_dict({
+            **cfg.model, "obs_dim": self.loader.obs_dim, "action_dim": self.loader.action_dim,
+            "window": cfg.window,
+        })
+        torch.manual_seed(cfg.seed)
+        self.model = GroqLoco(self.model_config)
+        self.loss_fn = AdaptiveLoss(self.model_config.action_dim, cfg.delta)
+        self.params = list(self.model.parameters()) + list(self.loss_fn.parameters())
+        self.names = {id(p): n for n, p in self.named_parameters()}
+        self.opt = torch.optim.Adam(self.params, lr=cfg.lr)
+        self.epoch = self.updates = self.frames = 0
+        self.seconds = 0.0
+        self.loss_first: float | None = None
+        if resume:
+            self._load_checkpoint()
+        elif cfg.rank == 0:
+            self._write_static()
+
+    # ------------------------------------------------------------------------ persistence
+    def named_parameters(self):
+        yield from (("model." + n, p) for n, p in self.model.named_parameters())
+        yield from (("loss." + n, p) for n, p in self.loss_fn.named_parameters())
+
+    def _resume_config(self, cfg: TrainConfig) -> TrainConfig:
+        if not (self.out / ck.TRAINER_NAME).exists():
+            raise LocoDataError(f"{self.out}: nothing to resume (no {ck.TRAINER_NAME})")
+        stored = TrainConfig.from_dict(ck.read_json(ck.check_run_dir(self.out) / ck.CONFIG_NAME)
+                                       ["train"])
+        changed = [k for k in FIXED_ON_RESUME if getattr(stored, k) != getattr(cfg, k)]
+        if changed:
+            diffs = ", ".join(f"{k}: {getattr(stored, k)!r} -> {getattr(cfg, k)!r}" for k in changed)
+            raise LocoDataError(f"{self.out}: cannot resume with a different {diffs}")
+        return cfg
+
+    def _write_static(self) -> None:
+        self.out.mkdir(parents=True, exist_ok=True)
+        ck.write_json(self.out / ck.CONFIG_NAME, self.run_config())
+        ck.write_json(self.out / ck.LAYOUT_NAME, self.layout.to_dict())
+        ck.write_json(self.out / ck.STATS_NAME, self.stats)
+        (self.out / ck.METRICS_NAME).write_text("")
+
+    def run_config(self) -> dict[str, Any]:
+        robots = sorted(set(self.ds.robot_ids.tolist()))
+        return {
+            "format": ck.RUN_FORMAT, "version": ck.RUN_VERSION,
+            "model": self.model_config.to_dict(), "train": self.cfg.to_dict(),
+            "layout": self.layout.to_dict(), "obs_names": self.obs_names,
+            "action_feature": "action", "action_names": self.action_names,
+            "dataset": {"uri": str(self.cfg.data), "episodes": int(self.ds.num_episodes),
+                        "frames": int(self.ds.num_frames), "robots": robots,
+                        "val_episodes": int(self.val_ds.num_episodes) if self.val_ds else 0},
+        }
+
+    def save(self) -> None:
+        """Checkpoint weights, optimizer and progress (rank 0 only)."""
+        if self.cfg.rank != 0:
+            return
+        meta = {"epoch": str(self.epoch)}
+        weights = {n: p for n, p in self.named_parameters()}
+        weights["obs_mean"] = torch.from_numpy(self.obs_mean.astype(np.float32))
+        weights["obs_std"] = torch.from_numpy(self.obs_std.astype(np.float32))
+        ck.save_tensors(self.out / ck.WEIGHTS_NAME, weights, meta)
+        ck.save_tensors(self.out / ck.OPTIMIZER_NAME, ck.optimizer_tensors(self.opt, self.names),
+                        meta)
+        ck.write_json(self.out / ck.TRAINER_NAME, {
+            "epoch": self.epoch, "updates": self.updates, "frames": self.frames,
+            "seconds": self.seconds, "loss_first": self.loss_first,
+        })
+
+    def _load_checkpoint(self) -> None:
+        prog = ck.read_json(self.out / ck.TRAINER_NAME)
+        weights, wmeta = ck.load_tensors(self.out / ck.WEIGHTS_NAME)
+        opt_state, ometa = ck.load_tensors(self.out / ck.OPTIMIZER_NAME)
+        if wmeta.get("epoch") != str(prog["epoch"]) or ometa.get("epoch") != str(prog["epoch"]):
+            raise LocoDataError(f"{self.out}: checkpoint files disagree on the epoch (interrupted"
+                                " save); the run cannot be resumed")
+        params = dict(self.named_parameters())
+        missing = sorted(set(params) - set(weights))
+        if missing:
+            raise LocoDataError(f"{self.out / ck.WEIGHTS_NAME}: missing tensors {missing[:3]}")
+        with torch.no_grad():
+            for n, p in params.items():
+                p.copy_(weights[n])
+        ck.restore_optimizer(self.opt, opt_state, self.names)
+        self.epoch, self.updates = int(prog["epoch"]), int(prog["updates"])
+        self.frames, self.seconds = int(prog["frames"]), float(prog["seconds"])
+        self.loss_first = prog.get("loss_first")
+        self.resumed_from = self.epoch
+
+    # ---------------------------------------------------------------------------- training
+    def train_epoch(self) -> dict[str, Any]:
+        """Sample one batch and train on it chunk by chunk; returns the epoch's metrics."""
+        cfg = self.cfg
+        t0 = time.perf_counter()
+        batch = self.loader.sample(np.random.default_rng([cfg.seed, self.epoch, cfg.rank]))
+        order = np.argsort(-batch.lengths, kind="stable")  # longest first: active rows = prefix
+        lengths = batch.lengths[order]
+        obs = torch.from_numpy(batch.obs[order])
+        act = torch.from_numpy(batch.action[order])
+        mask = torch.from_numpy(batch.mask[order])
+        first = torch.from_numpy(batch.is_first[order])
+        n_steps = int(lengths.max())
+        if cfg.world_size > 1:
+            n_steps = _max_over_ranks(n_steps)
+        state = self.model.initial_state(len(order))
+        loss_sum = mse_sum = 0.0
+        frames = 0
+        warm = self.epoch < cfg.warmup
+        for k in range(0, n_steps, cfg.tbptt):
+            rows = int((lengths > k).sum())
+            self.opt.zero_grad(set_to_none=True)
+            if rows:
+                sl = (slice(0, rows), slice(k, k + cfg.tbptt))
+                state = state.rows(rows)
+                pred, state = self.model.forward_chunk(obs[sl], state, first[sl])
+                loss = self.loss_fn(pred, act[sl], mask[sl])
+                loss.backward()
+                n = int(mask[sl].sum())
+                frames += n
+                loss_sum += float(loss) * n
+                with torch.no_grad():
+                    err = ((pred - act[sl]) ** 2).mean(-1)
+                    mse_sum += float((err * mask[sl]).sum())
+                state = state.reset() if warm else state.detach()
+            _grad_sync(self.params, cfg.world_size)
+            self.opt.step()
+            self.updates += 1
+        dt = time.perf_counter() - t0
+        self.epoch += 1
+        self.frames += frames
+        self.seconds += dt
+        loss_mean = loss_sum / max(frames, 1)
+        if self.loss_first is None:
+            self.loss_first = loss_mean
+        return {
+            "epoch": self.epoch, "updates": self.updates, "loss": loss_mean,
+            "action_mse": mse_sum / max(frames, 1), "frames": frames,
+            "frames_per_s": frames / dt if dt > 0 else 0.0, "seconds": dt,
+            "sigma": self.loss_fn.sigma.tolist(), "warmup": warm,
+        }
+
+    def fit(self, progress: ProgressFn | None = None) -> TrainReport:
+        """Train up to ``cfg.steps`` epochs, checkpointing; returns the final report."""
+        cfg = self.cfg
+        log_file = self.out / ck.METRICS_NAME
+        window: list[dict[str, Any]] = []
+        try:
+            while self.epoch < cfg.steps:
+                m = self.train_epoch()
+                window.append(m)
+                if progress is not None:
+                    progress(m)
+                if cfg.rank == 0 and (self.epoch % cfg.log_every == 0 or self.epoch == cfg.steps):
+                    with open(log_file, "a") as f:
+                        f.write(_json_line(m))
+                if self.epoch % cfg.save_every == 0 and self.epoch < cfg.steps:
+                    self.save()
+        except KeyboardInterrupt:
+            self.save()
+            raise
+        self.save()
+        return self.report(window)
+
+    def report(self, recent: list[dict[str, Any]]) -> TrainReport:
+        last = recent[-10:]
+        loss_last = (sum(m["loss"] * m["frames"] for m in last)
+                     / max(sum(m["frames"] for m in last), 1)) if last else float("nan")
+        rep = TrainReport(
+            run=str(self.out), epochs=self.epoch, updates=self.updates, frames=self.frames,
+            seconds=self.seconds, frames_per_s=self.frames / max(self.seconds, 1e-9),
+            loss_first=float(self.loss_first if self.loss_first is not None else float("nan")),
+            loss_last=float(loss_last), sigma=self.loss_fn.sigma.tolist(),
+            action_names=self.action_names, resumed_from=self.resumed_from,
+        )
+        if self.val_ds is not None:
+            rep.val_action_mse = action_mse(self.model, self.val_ds, self.layout, self.stats,
+                                            chunk=self.cfg.tbptt)
+            train_mean = self.loader.columns["action"].mean(0)
+            rep.val_baseline_mse = mean_action_mse(self.val_ds, train_mean)
+        if self.cfg.rank == 0:
+            ck.write_json(self.out / ck.REPORT_NAME, rep.to_dict())
+        return rep
+
+
+def _json_line(m: dict[str, Any]) -> str:
+    import json
+
+    return json.dumps(m) + "\n"
+
+
+def _max_over_ranks(value: int) -> int:
+    import torch.distributed as dist
+
+    t = torch.tensor([value])
+    dist.all_reduce(t, op=dist.ReduceOp.MAX)
+    return int(t.item())
+
+
+def train(cfg: TrainConfig, *, resume: bool = False,
+          progress: ProgressFn | None = None) -> TrainReport:
+    """Train (or resume) a GRoQ-LoCO policy; writes ``cfg.out`` and returns the report."""
+    return Trainer(cfg, resume=resume).fit(progress)
+
+
+__all__ = ["ChunkState", "TrainConfig", "TrainReport", "Trainer", "train"]

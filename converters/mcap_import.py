@@ -1,0 +1,181 @@
+"""MCAP → locodata for files written by :func:`locodata.converters.mcap.to_mcap` (lossless).
+
+The channel plan is rebuilt from the file's own metadata (features, robot, profile), every
+carried feature is decoded from its channel, placed by the message sequence number
+(= frame_index) and cast back to the stored dtype. float32 values survive bit-exactly: the ros2
+profile carries them as float64, the json profile as 9-significant-digit decimals (see
+:mod:`.mcap_json`).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from locodata.errors import LocoDataError
+from locodata.models import FeatureSpec, RobotSpec
+
+from .mcap_channels import channel_plan
+from .mcap_common import (
+    EXPORT_FORMAT,
+    META_DATASET,
+    META_EPISODE,
+    META_ROBOT,
+    McapConversionError,
+    one_line,
+    reading,
+)
+
+
+@dataclass
+class EpisodeFile:
+    """The metadata of one exported episode file (read without touching the messages)."""
+
+    path: Path
+    dataset: dict[str, Any]
+    robot: RobotSpec
+    record: dict[str, Any]
+
+    @property
+    def manifest(self) -> dict[str, Any]:
+        return self.dataset["manifest"]
+
+    @property
+    def export_id(self) -> str:
+        return str(self.dataset["export"]["id"])
+
+    @property
+    def profile(self) -> str:
+        return str(self.dataset["export"]["profile"])
+
+    @property
+    def features(self) -> dict[str, FeatureSpec]:
+        return {k: FeatureSpec.model_validate(v) for k, v in self.manifest["features"].items()}
+
+
+def read_metadata(path: Path) -> dict[str, dict[str, str]]:
+    """All metadata records of an MCAP file by name (reads the summary; fails if truncated)."""
+    from mcap.reader import make_reader
+
+    with reading(path), open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        reader.get_summary()
+        return {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+
+
+def is_locodata_export(metadata: dict[str, dict[str, str]]) -> bool:
+    """True when the metadata records mark a locodata export."""
+    rec = metadata.get(META_EPISODE)
+    return rec is not None and rec.get("format") == EXPORT_FORMAT
+
+
+def _record(path: Path, metadata: dict[str, dict[str, str]], name: str) -> Any:
+    rec = metadata.get(name)
+    if rec is None:
+        raise McapConversionError(f"{path}: metadata record '{name}' is missing")
+    try:
+        return json.loads(rec["json"])
+    except (KeyError, ValueError) as exc:
+        raise McapConversionError(
+            f"{path}: metadata record '{name}' is not valid ({one_line(exc)})"
+        ) from None
+
+
+def open_episode_file(path: Path, metadata: dict[str, dict[str, str]]) -> EpisodeFile:
+    """Parse and check the three locodata metadata records of an exported file."""
+    dataset = _record(path, metadata, META_DATASET)
+    robot_obj = _record(path, metadata, META_ROBOT)
+    record = _record(path, metadata, META_EPISODE)
+    try:
+        robot = RobotSpec.model_validate(robot_obj)
+        manifest = dataset["manifest"]
+        _ = dataset["export"]["id"], dataset["export"]["profile"]
+        for k in ("fps", "features", "robots", "name"):
+            manifest[k]  # noqa: B018 - presence check
+        length = int(record["length"])
+        if length <= 0:
+            raise ValueError("episode length must be positive")
+    except Exception as exc:  # noqa: BLE001 - pydantic/KeyError/TypeError all mean "bad record"
+        raise McapConversionError(
+            f"{path}: locodata metadata is not valid ({one_line(exc)})"
+        ) from None
+    ep = EpisodeFile(path, dataset, robot, record)
+    if ep.profile not in ("json", "ros2"):
+        raise McapConversionError(f"{path}: unknown export profile '{ep.profile}'")
+    return ep
+
+
+def read_episode(ep: EpisodeFile) -> dict[str, np.ndarray]:
+    """Decode every feature of an exported episode file to ``[L, width]`` (``[L]``) arrays."""
+    from mcap.reader import make_reader
+
+    path = ep.path
+    length = int(ep.record["length"])
+    features = ep.features
+    plan = [ch for ch in channel_plan(ep.profile, features, ep.robot) if ch.features]
+    by_topic = {ch.topic: ch for ch in plan}
+    payloads: dict[str, list[bytes | None]] = {t: [None] * length for t in by_topic}
+    counts = dict.fromkeys(by_topic, 0)
+    with reading(path), open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        summary = reader.get_summary()
+        if summary is not None:
+            present = {c.topic: summary.schemas.get(c.schema_id) for c in summary.channels.values()}
+            for topic, ch in by_topic.items():
+                if topic not in present:
+                    raise McapConversionError(
+                        f"{path}: channel '{topic}' ({', '.join(ch.features)}) is missing"
+                    )
+                schema = present[topic]
+                if schema is not None and schema.name != ch.schema_name:
+                    raise McapConversionError(
+                        f"{path}: channel '{topic}' has schema '{schema.name}', expected "
+                        f"'{ch.schema_name}'"
+                    )
+        for _, channel, message in reader.iter_messages(topics=list(by_topic),
+                                                        log_time_order=False):
+            slots = payloads[channel.topic]
+            seq = message.sequence
+            if not 0 <= seq < length or slots[seq] is not None:
+                raise McapConversionError(
+                    f"{path}: channel '{channel.topic}' has a message with sequence {seq} "
+                    f"(duplicate or outside 0..{length - 1})"
+                )
+            slots[seq] = message.data
+            counts[channel.topic] += 1
+    arrays: dict[str, np.ndarray] = {}
+    for topic, ch in by_topic.items():
+        if counts[topic] != length:
+            raise McapConversionError(
+                f"{path}: channel '{topic}' has {counts[topic]} messages, the episode has "
+                f"{length} frames"
+            )
+        try:
+            decoded = ch.decode(payloads[topic])  # type: ignore[arg-type]
+        except LocoDataError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - a malformed payload, whatever the decoder says
+            raise McapConversionError(
+                f"{path}: channel '{topic}' cannot be decoded ({one_line(exc)})"
+            ) from None
+        for name, values in decoded.items():
+            arrays[name] = _as_feature(path, topic, name, values, features[name], length)
+    return arrays
+
+
+def _as_feature(
+    path: Path, topic: str, name: str, values: np.ndarray, spec: FeatureSpec, length: int
+) -> np.ndarray:
+    want = (length, spec.width)
+    if values.shape != want:
+        raise McapConversionError(
+            f"{path}: channel '{topic}' gives {name} shape {values.shape[1:]} per frame, "
+            f"expected ({spec.width},)"
+        )
+    out = values.astype(np.dtype(spec.dtype))
+    return out if spec.shape else out.reshape(length)
+

@@ -1,0 +1,339 @@
+"""LocoEnv: one gymnasium env for collection, evaluation and RL on any robot and terrain.
+
+Control runs at 50 Hz: each :meth:`LocoEnv.step` holds the joint target for 4 physics steps of
+5 ms. The action follows the format's convention, ``q_target = q_default + action_scale ·
+action``, and the observation is a dict of the format's raw signals (``joint_pos``,
+``joint_vel``, ``projected_gravity``, ``base_ang_vel``, ``command``), float32, so any layout
+(e.g. groq57) can be built from it. Privileged signals (the dataset's optional privileged
+features plus ``foot_force``) are in ``info["privileged"]``; ``info["action_applied"]`` is the
+action actually applied (the given one plus DART noise when ``action_noise > 0``).
+
+Example:
+    >>> from locodata.sim import LocoEnv
+    >>> env = LocoEnv("go1", "flat", command=(0.5, 0.0, 0.0), episode_seconds=2.0)
+    >>> obs, info = env.reset(seed=0)
+    >>> obs["joint_pos"].shape, env.dt
+    ((12,), 0.02)
+    >>> obs, reward, terminated, truncated, info = env.step(np.zeros(12))
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from locodata import robots as registry
+from locodata.errors import LocoDataError, require
+from locodata.models import RobotSpec
+from locodata.sim.model import CONTROL_DT, DECIMATION, build_model, standing_qpos
+from locodata.sim.terrains import Terrain, check_feasible, make_terrain
+from locodata.terrain import TerrainSpec
+
+OBS_KEYS = ("joint_pos", "joint_vel", "projected_gravity", "base_ang_vel", "command")
+PRIVILEGED_KEYS = ("base_lin_vel", "base_pos", "base_quat", "foot_contact",
+                   "foot_ground_height", "foot_pos", "joint_torque")
+ACTION_BOUND = 20.0
+MAX_TILT_DEG = 60.0
+MIN_HEIGHT_FRACTION = 0.4
+SPEED_WARMUP_S = 1.0
+
+
+@dataclass(frozen=True)
+class PushConfig:
+    """Random trunk pushes: a horizontal force held ``duration`` s every ``interval`` s.
+
+    The force gives the trunk a velocity change drawn from ``delta_v`` (m/s) in a random
+    horizontal direction (force = mass · Δv / duration).
+    """
+
+    interval: tuple[float, float] = (2.0, 4.0)
+    delta_v: tuple[float, float] = (0.2, 0.5)
+    duration: float = 0.1
+
+
+def tracking_reward(lin_vel_yaw: np.ndarray, yaw_rate: float, command: np.ndarray) -> float:
+    """A simple velocity-tracking reward (for RL users; collection ignores it)."""
+    err = float((lin_vel_yaw[0] - command[0]) ** 2 + (lin_vel_yaw[1] - command[1]) ** 2)
+    return math.exp(-err / 0.25) + 0.5 * math.exp(-((yaw_rate - command[2]) ** 2) / 0.25)
+
+
+class LocoEnv(gym.Env):
+    """A quadruped on a terrain, controlled at 50 Hz with PD joint targets.
+
+    Args:
+        robot: a RobotSpec or registered id.
+        terrain: terrain string (``flat``, ``stairs:0.13``, ``slope:25``, ``rough-slope:40``),
+            TerrainSpec or :class:`~locodata.sim.terrains.Terrain`.
+        command: velocity command (vx, vy, wz) in the trunk's heading frame.
+        episode_seconds: time limit (the episode is truncated after it).
+        action_noise: DART noise std added to every action before it is applied.
+        pushes: False, True (default :class:`PushConfig`) or a PushConfig.
+        terminate_on_success: end the episode once the goal is reached (default: True on
+            stairs and slopes; flat ground has no goal).
+        randomize_start: draw the start offset (x up to one tread / 0.3 m, y ±5 cm, yaw ±0.05
+            rad) from the episode seed; False starts at the origin.
+        speed_tolerance: flat success needs the mean forward speed within this fraction of
+            the command (or 0.1 m/s for slow commands).
+
+    After :meth:`reset`, ``episode_seed``, ``perturbation`` (noise and the push schedule,
+    stored with each collected episode), ``success`` and ``termination`` describe the episode.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
+
+    def __init__(
+        self,
+        robot: RobotSpec | str = "go1",
+        terrain: Terrain | TerrainSpec | str = "flat",
+        *,
+        command: Sequence[float] = (1.0, 0.0, 0.0),
+        episode_seconds: float = 20.0,
+        action_noise: float = 0.0,
+        pushes: bool | PushConfig = False,
+        terminate_on_success: bool | None = None,
+        randomize_start: bool = True,
+        speed_tolerance: float = 0.25,
+        render_mode: str | None = None,
+    ) -> None:
+        self._mj = require("mujoco", "sim")
+        self.robot = robot if isinstance(robot, RobotSpec) else registry.get(robot)
+        self.terrain = make_terrain(terrain)
+        check_feasible(self.terrain, self.robot)
+        self.model, self.info = build_model(self.robot, self.terrain)
+        self.data = self._mj.MjData(self.model)
+        self.command = np.asarray(command, dtype=np.float64).reshape(3)
+        if not np.all(np.isfinite(self.command)):
+            raise LocoDataError(f"LocoEnv: command must be 3 finite numbers, got {command}")
+        if episode_seconds <= 0:
+            raise LocoDataError(f"LocoEnv: episode_seconds must be positive, got {episode_seconds}")
+        self.episode_seconds = float(episode_seconds)
+        self.max_steps = int(round(self.episode_seconds / CONTROL_DT))
+        self.action_noise = float(action_noise)
+        self.push_config = PushConfig() if pushes is True else (pushes or None)
+        self.terminate_on_success = (self.terrain.goal_x is not None
+                                     if terminate_on_success is None else terminate_on_success)
+        self.randomize_start = randomize_start
+        self.speed_tolerance = speed_tolerance
+        self.render_mode = render_mode
+        self._renderer = None
+
+        r = self.robot
+        self.q_default = np.asarray(r.default_joint_pos, dtype=np.float64)
+        self.action_scale = float(r.action_scale)
+        self.total_mass = float(np.sum(self.model.body_mass))
+        self.contact_threshold = 0.02 * self.total_mass * 9.81
+        self.dt = CONTROL_DT
+        self.decimation = DECIMATION
+        box = gym.spaces.Box
+        self.observation_space = gym.spaces.Dict({
+            "joint_pos": box(-np.inf, np.inf, (12,), np.float32),
+            "joint_vel": box(-np.inf, np.inf, (12,), np.float32),
+            "projected_gravity": box(-1.0, 1.0, (3,), np.float32),
+            "base_ang_vel": box(-np.inf, np.inf, (3,), np.float32),
+            "command": box(-np.inf, np.inf, (3,), np.float32),
+        })
+        self.action_space = box(-ACTION_BOUND, ACTION_BOUND, (12,), np.float32)
+        self._cos_tilt = math.cos(math.radians(MAX_TILT_DEG))
+        self.episode_seed: int | None = None
+        self.perturbation: dict[str, Any] = {}
+        self._pushes: list[tuple[int, int, np.ndarray]] = []
+        self._steps = 0
+        self.success = False
+        self.termination: str | None = None
+
+    # ------------------------------------------------------------------------------ reset
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Start an episode; the same seed gives the same start state, pushes and noise.
+
+        ``options`` may hold ``start_x``, ``start_y``, ``start_yaw`` (override the draw) and
+        ``command`` (a new (vx, vy, wz)).
+        """
+        super().reset(seed=seed)
+        options = options or {}
+        if seed is None:
+            seed = int(self.np_random.integers(0, 2**31 - 1))
+        self.episode_seed = int(seed)
+        init_ss, noise_ss, push_ss = np.random.SeedSequence([self.episode_seed, 0x10C0]).spawn(3)
+        init_rng = np.random.default_rng(init_ss)
+        self._noise_rng = np.random.default_rng(noise_ss)
+        if "command" in options:
+            self.command = np.asarray(options["command"], dtype=np.float64).reshape(3)
+        span = float(self.terrain.spec.params.get("tread", 0.3))
+        draw = init_rng.uniform([0.0, -0.05, -0.05], [span, 0.05, 0.05])
+        if not self.randomize_start:
+            draw[:] = 0.0
+        x = float(options.get("start_x", draw[0]))
+        y = float(options.get("start_y", draw[1]))
+        yaw = float(options.get("start_yaw", draw[2]))
+
+        mj, m, d = self._mj, self.model, self.data
+        mj.mj_resetData(m, d)
+        d.qpos[:] = standing_qpos(m, self.info, x=x, y=y, yaw=yaw)
+        d.ctrl[self.info.actuator_ids] = self.q_default
+        mj.mj_forward(m, d)
+        self._steps = 0
+        self.success = False
+        self.termination = None
+        self._speed_sum = np.zeros(3)
+        self._speed_n = 0
+        self._pushes = self._draw_pushes(np.random.default_rng(push_ss))
+        self.perturbation = {
+            "action_noise_std": self.action_noise,
+            "pushes": [{"step": s, "steps": n, "force": f.round(4).tolist()}
+                       for s, n, f in self._pushes],
+            "start": {"x": round(x, 6), "y": round(y, 6), "yaw": round(yaw, 6)},
+        }
+        obs, priv = self._observe()
+        return obs, {"privileged": priv, "seed": self.episode_seed,
+                     "perturbation": self.perturbation}
+
+    def _draw_pushes(self, rng: np.random.Generator) -> list[tuple[int, int, np.ndarray]]:
+        cfg = self.push_config
+        if cfg is None:
+            return []
+        out = []
+        t = float(rng.uniform(*cfg.interval))
+        steps = max(1, int(round(cfg.duration / CONTROL_DT)))
+        while t < self.episode_seconds:
+            angle = float(rng.uniform(-math.pi, math.pi))
+            dv = float(rng.uniform(*cfg.delta_v))
+            magnitude = self.total_mass * dv / (steps * CONTROL_DT)
+            force = np.array([magnitude * math.cos(angle), magnitude * math.sin(angle), 0.0])
+            out.append((int(round(t / CONTROL_DT)), steps, force))
+            t += float(rng.uniform(*cfg.interval))
+        return out
+
+    # ------------------------------------------------------------------------------- step
+    def step(self, action):
+        """Apply an action for 20 ms; returns (obs, reward, terminated, truncated, info)."""
+        if self.episode_seed is None:
+            raise LocoDataError("LocoEnv.step called before reset")
+        a = np.asarray(action, dtype=np.float64).reshape(12)
+        if not np.all(np.isfinite(a)):
+            raise LocoDataError(f"LocoEnv.step: action has non-finite values at step {self._steps}")
+        if self.action_noise > 0:
+            a = a + self._noise_rng.normal(0.0, self.action_noise, 12)
+        applied = np.clip(a, -ACTION_BOUND, ACTION_BOUND)
+        d = self.data
+        d.ctrl[self.info.actuator_ids] = self.q_default + self.action_scale * applied
+        self._apply_push()
+        self._mj.mj_step(self.model, d, nstep=DECIMATION)
+        self._mj.mj_kinematics(self.model, d)
+        self._steps += 1
+        obs, priv = self._observe()
+        terminated, reason = self._check_termination(priv)
+        truncated = not terminated and self._steps >= self.max_steps
+        if truncated:
+            reason = "time_limit"
+            if self.terrain.goal_x is None:
+                self.success = self._speed_tracked()
+        if terminated or truncated:
+            self.termination = reason
+        reward = tracking_reward(self._last_yaw_vel, self._last_yaw_rate, self.command)
+        if terminated and reason == "fall":
+            reward -= 10.0
+        info = {"privileged": priv, "action_applied": applied.astype(np.float32),
+                "time": self._steps * CONTROL_DT, "success": self.success,
+                "termination": self.termination}
+        return obs, reward, terminated, truncated, info
+
+    def _apply_push(self) -> None:
+        if not self._pushes:
+            return
+        force = np.zeros(3)
+        for start, n, f in self._pushes:
+            if start <= self._steps < start + n:
+                force = f
+        self.data.xfrc_applied[self.info.trunk_body, :3] = force
+
+    # ------------------------------------------------------------------------ observation
+    def _observe(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        d, info = self.data, self.info
+        rq, rd = info.root_qpos, info.root_dof
+        rot = d.xmat[info.trunk_body].reshape(3, 3)
+        lin_world = d.qvel[rd : rd + 3]
+        ang_local = d.qvel[rd + 3 : rd + 6]
+        lin_local = rot.T @ lin_world
+        foot_pos = d.geom_xpos[info.foot_geoms]
+        force = d.sensordata[info.foot_touch_adr]
+        heading = math.atan2(rot[1, 0], rot[0, 0])
+        c, s = math.cos(heading), math.sin(heading)
+        self._last_yaw_vel = (c * lin_world[0] + s * lin_world[1],
+                              -s * lin_world[0] + c * lin_world[1])
+        self._last_yaw_rate = float(rot[2] @ ang_local)
+        obs = {
+            "joint_pos": d.qpos[info.qpos_adr].astype(np.float32),
+            "joint_vel": d.qvel[info.dof_adr].astype(np.float32),
+            "projected_gravity": (-rot[2]).astype(np.float32),
+            "base_ang_vel": ang_local.astype(np.float32),
+            "command": self.command.astype(np.float32),
+        }
+        priv = {
+            "base_lin_vel": lin_local.astype(np.float32),
+            "base_pos": d.qpos[rq : rq + 3].astype(np.float32),
+            "base_quat": d.qpos[rq + 3 : rq + 7].astype(np.float32),
+            "foot_contact": (force > self.contact_threshold).astype(np.float32),
+            "foot_ground_height": self.terrain.ground_height(foot_pos[:, 0], foot_pos[:, 1])
+            .astype(np.float32),
+            "foot_pos": foot_pos.astype(np.float32).ravel(),
+            "joint_torque": d.actuator_force[info.actuator_ids].astype(np.float32),
+            "foot_force": force.astype(np.float32),
+        }
+        return obs, priv
+
+    # ------------------------------------------------------------------------ termination
+    def _check_termination(self, priv: dict[str, np.ndarray]) -> tuple[bool, str | None]:
+        d, info = self.data, self.info
+        if self._steps * CONTROL_DT >= SPEED_WARMUP_S:
+            self._speed_sum += (self._last_yaw_vel[0], self._last_yaw_vel[1], self._last_yaw_rate)
+            self._speed_n += 1
+        upright = -float(d.xmat[info.trunk_body][8])
+        base = d.qpos[info.root_qpos : info.root_qpos + 3]
+        ground = float(self.terrain.ground_height(base[0], base[1]))
+        fallen = (d.sensordata[info.trunk_touch_adr] > 0.0 or -upright < self._cos_tilt
+                  or base[2] - ground < MIN_HEIGHT_FRACTION * self.robot.nominal_height)
+        if fallen:
+            self.success = False
+            return True, "fall"
+        if self.terrain.goal_x is not None:
+            feet = priv["foot_pos"].reshape(4, 3)
+            if self.terrain.reached_goal(feet[:, 0], feet[:, 2], self.robot.foot_radius):
+                self.success = True
+                if self.terminate_on_success:
+                    return True, "success"
+        return False, None
+
+    @property
+    def mean_velocity(self) -> np.ndarray:
+        """Mean (vx, vy, wz) in the heading frame since the 1 s warm-up (zeros before)."""
+        return self._speed_sum / max(self._speed_n, 1)
+
+    def _speed_tracked(self) -> bool:
+        if self._speed_n == 0:
+            return False
+        target = float(self.command[0])
+        err = abs(float(self.mean_velocity[0]) - target)
+        return err <= max(0.1, self.speed_tolerance * abs(target))
+
+    # ---------------------------------------------------------------------------- render
+    def render(self):
+        """An RGB frame (needs an OpenGL context; ``MUJOCO_GL=egl`` or ``osmesa`` headless)."""
+        if self.render_mode != "rgb_array":
+            return None
+        if self._renderer is None:
+            self._renderer = self._mj.Renderer(self.model, 240, 320)
+        cam = self._mj.MjvCamera()
+        cam.lookat[:] = self.data.qpos[self.info.root_qpos : self.info.root_qpos + 3]
+        cam.distance, cam.azimuth, cam.elevation = 2.5 * self.robot.leg_length / 0.44, 90, -20
+        self._renderer.update_scene(self.data, cam)
+        return self._renderer.render()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

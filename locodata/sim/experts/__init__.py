@@ -1,0 +1,115 @@
+"""Experts: the registry, ``make_expert`` and the ``auto`` choice per terrain.
+
+Built in: ``trot`` (flat ground and slopes). ``stairs`` plugs in from
+``locodata/sim/experts/stairs.py``: that module calls :func:`register_expert` at import, and
+the registry imports it on first use. External RL experts: ``onnx:PATH``,
+``torchscript:PATH`` or ``policy:PATH`` (by file suffix), see
+:mod:`locodata.sim.experts.policy_file`.
+
+Example:
+    >>> from locodata import robots
+    >>> make_expert("auto", robots.get("go1"), "flat").name
+    'trot'
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+from collections.abc import Callable
+
+from locodata.models import RobotSpec
+from locodata.sim.experts.base import Expert, ExpertError
+from locodata.sim.terrains import Terrain, make_terrain
+from locodata.terrain import TerrainSpec
+
+ExpertFactory = Callable[..., Expert]
+
+_REGISTRY: dict[str, ExpertFactory] = {}
+#: Which built-in expert ``auto`` picks for each terrain kind.
+AUTO_EXPERTS: dict[str, str] = {"flat": "trot", "slope": "trot", "rough-slope": "trot",
+                                "stairs": "stairs"}
+#: Modules imported on first use of an expert name (the plug-in hook for built-ins).
+PLUGIN_MODULES: dict[str, str] = {"stairs": "locodata.sim.experts.stairs"}
+POLICY_PREFIXES = ("onnx:", "torchscript:", "policy:")
+
+
+def register_expert(name: str, factory: ExpertFactory, *, overwrite: bool = False) -> None:
+    """Register an expert factory ``factory(robot, terrain, **options) -> Expert``."""
+    if name in _REGISTRY and not overwrite:
+        raise ExpertError(f"expert '{name}' is already registered")
+    _REGISTRY[name] = factory
+
+
+def _load_plugin(name: str) -> None:
+    module = PLUGIN_MODULES.get(name)
+    if name in _REGISTRY or module is None:
+        return
+    if importlib.util.find_spec(module) is not None:
+        importlib.import_module(module)
+
+
+def available_experts() -> list[str]:
+    """Names usable with :func:`make_expert` right now (besides ``auto`` and policy files)."""
+    for name in PLUGIN_MODULES:
+        _load_plugin(name)
+    return sorted(_REGISTRY)
+
+
+def resolve_expert_name(name: str, terrain: Terrain | TerrainSpec | str) -> str:
+    """The concrete expert name for ``name`` on a terrain (``auto`` → per terrain kind)."""
+    t = make_terrain(terrain)
+    if name != "auto":
+        return name
+    chosen = AUTO_EXPERTS.get(t.kind)
+    if chosen is None:
+        raise ExpertError(f"expert 'auto': no built-in expert for terrain '{t.name}'")
+    _load_plugin(chosen)
+    if chosen not in _REGISTRY:
+        raise ExpertError(
+            f"expert 'auto' on terrain '{t.name}' needs the built-in '{chosen}' expert, which is"
+            f" not available yet (use --expert trot to force the flat trot, or a policy file)"
+        )
+    return chosen
+
+
+def make_expert(name: str, robot: RobotSpec, terrain: Terrain | TerrainSpec | str,
+                **options) -> Expert:
+    """Build an expert by name for a robot on a terrain.
+
+    Args:
+        name: ``auto``, a registered name (``trot``, ``stairs``), or ``onnx:PATH`` /
+            ``torchscript:PATH`` / ``policy:PATH`` for an external policy file.
+        robot: the robot.
+        terrain: the terrain (string, TerrainSpec or Terrain).
+        **options: passed to the factory (e.g. ``adapter=`` for policy files).
+
+    Raises:
+        ExpertError: unknown name, or ``auto`` on a terrain whose expert does not exist.
+    """
+    t = make_terrain(terrain)
+    if name.startswith(POLICY_PREFIXES):
+        from locodata.sim.experts.policy_file import PolicyFileExpert
+
+        kind, _, path = name.partition(":")
+        return PolicyFileExpert(path, robot, t, kind=None if kind == "policy" else kind,
+                                **options)
+    concrete = resolve_expert_name(name, t)
+    _load_plugin(concrete)
+    factory = _REGISTRY.get(concrete)
+    if factory is None:
+        known = ", ".join(["auto", *available_experts(), "onnx:PATH", "torchscript:PATH"])
+        raise ExpertError(f"unknown expert '{name}' (known: {known})")
+    return factory(robot, t, **options)
+
+
+def _register_builtins() -> None:
+    from locodata.sim.experts.trot import TrotExpert
+
+    register_expert("trot", TrotExpert, overwrite=True)
+
+
+_register_builtins()
+
+__all__ = ["AUTO_EXPERTS", "Expert", "ExpertError", "available_experts", "make_expert",
+           "register_expert", "resolve_expert_name"]

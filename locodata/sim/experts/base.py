@@ -1,0 +1,54 @@
+"""The Expert interface every built-in and external expert implements.
+
+An expert acts at the control rate (50 Hz): each :meth:`Expert.act` returns the action for the
+next 20 ms hold, in the format's convention ``(q_target - q_default) / action_scale``. It may
+read the privileged signals (``LocoEnv`` passes them in ``info["privileged"]``) and the terrain
+(``Terrain.ground_height``), which a student policy never sees.
+
+Example:
+    >>> from locodata.sim import LocoEnv, make_expert
+    >>> env = LocoEnv("go1", "flat", command=(0.5, 0, 0), episode_seconds=1.0)
+    >>> expert = make_expert("trot", env.robot, env.terrain)
+    >>> obs, info = env.reset(seed=3)
+    >>> expert.reset(env.robot, env.terrain, seed=3)
+    >>> action = expert.act(obs, info["privileged"])
+    >>> obs, r, term, trunc, info = env.step(action)
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any
+
+import numpy as np
+
+from locodata.errors import LocoDataError
+from locodata.models import RobotSpec
+from locodata.sim.terrains import Terrain
+
+
+class ExpertError(LocoDataError):
+    """An unknown expert, an expert unavailable for a terrain, or a bad policy file."""
+
+
+class Expert(ABC):
+    """Maps (observation, privileged) to an action at 50 Hz.
+
+    Subclasses set ``name`` (stored in the episodes table's ``expert`` column) and may
+    override :meth:`describe` to record their parameters in the dataset's provenance.
+    """
+
+    name: str = "expert"
+
+    @abstractmethod
+    def reset(self, robot: RobotSpec, terrain: Terrain, seed: int | None = None) -> None:
+        """Prepare for a new episode (the seed may randomise e.g. the initial gait phase)."""
+
+    @abstractmethod
+    def act(self, observation: dict[str, np.ndarray],
+            privileged: dict[str, np.ndarray]) -> np.ndarray:
+        """The action (12 floats) to hold for the next 20 ms."""
+
+    def describe(self) -> dict[str, Any]:
+        """Parameters worth recording with the data (JSON-serialisable)."""
+        return {"name": self.name}
