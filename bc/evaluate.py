@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 import torch
-
 from locodata.bc.model import GroqLoco
+
 from locodata.layouts import Layout
 
 

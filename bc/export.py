@@ -1,9 +1,10 @@
 """Export a trained policy to a single-step ONNX graph, and run it with onnxruntime.
 
 The graph is :class:`~locodata.bc.step.PolicyStep`: inputs ``obs`` (the raw layout vector,
-``[N, D]``) and the state ``obs_kv, gru_kv, valid, h``; outputs ``action [N, A]`` and the next
-state ``next_obs_kv, next_gru_kv, next_valid, next_h``. Zeros are the episode-start state. The
-model's layout, observation/action names and window are stored as metadata properties.
+``[N, D]``) and the state ``obs_k, obs_v, gru_k, gru_v, steps, h`` (shapes in
+:mod:`locodata.bc.step`); outputs ``action [N, A]`` and the next state ``next_obs_k``, ...,
+``next_h``. Zeros are the episode-start state. The model's layout, observation/action names and
+configuration are stored as metadata properties (``locodata_*``).
 
 Example:
     >>> path = export_onnx("runs/a")                          # doctest: +SKIP
@@ -19,9 +20,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 from locodata.bc import checkpoint as ck
 from locodata.bc.step import STATE_NAMES
+
 from locodata.errors import LocoDataError, require
 
 OPSET = 17
@@ -117,7 +118,7 @@ class OnnxRunner:
 
     def step(self, vec: np.ndarray) -> np.ndarray:
         out = self.session.run(OUTPUT_NAMES, {"obs": vec, **self.state})
-        self.state = dict(zip(STATE_NAMES, out[1:]))
+        self.state = dict(zip(STATE_NAMES, out[1:], strict=True))
         return out[0]
 
 
@@ -129,8 +130,7 @@ def compare_rollout(step: Any, path: str | os.PathLike, steps: int, *, seed: int
     rng = np.random.default_rng(seed)
     runner = OnnxRunner(path, num_envs=num_envs, threads=1)
     state = step.initial_state(num_envs)
-    mean = step.obs_mean.numpy()
-    std = 1.0 / step.inv_std.numpy()
+    mean, std = step.obs_mean.numpy(), step.obs_std.numpy()
     worst = 0.0
     for _ in range(steps):
         vec = (mean + std * rng.standard_normal((num_envs, len(mean)))).astype(np.float32)

@@ -159,10 +159,13 @@ class SingleQueryAttention(nn.Module):
         B, T, _ = x.shape
         W = pe.shape[0]
         nh, hd = self.heads, self.head_dim
-        w_kv = torch.cat([self.k_proj.weight, self.v_proj.weight])
+        # rows ordered head by head, [k_i; v_i], so one transpose gives head-major k and v
+        w_kv = torch.cat([self.k_proj.weight.view(nh, hd, -1), self.v_proj.weight.view(nh, hd, -1)],
+                         1).flatten(0, 1)
         # history and chunk projected apart: no input gradient is formed for the history
         kv = torch.cat([F.linear(hist, w_kv), F.linear(x, w_kv)], 1)
-        k, v = kv.unflatten(-1, (2, nh, hd)).permute(2, 0, 3, 1, 4)  # 2 x [B, h, W-1+T, hd]
+        kv = kv.unflatten(-1, (nh, 2 * hd)).transpose(1, 2).contiguous()  # [B, h, W-1+T, 2 hd]
+        k, v = kv.split(hd, dim=-1)  # (split's backward is a cat, not two zero-filled grads)
         q = F.linear(x + pe[0], self.q_proj.weight, self.q_proj.bias) / math.sqrt(hd)
         q = q.unflatten(-1, (nh, hd)).transpose(1, 2)  # [B, h, T, hd]
         k_pe = (pe @ self.k_proj.weight.T).unflatten(-1, (nh, hd)).permute(1, 2, 0)  # [h, hd, W]

@@ -30,8 +30,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 from locodata.bc import checkpoint as ck
+
 from locodata.errors import LocoDataError
 from locodata.layouts import ROBOT_ENCODING, Layout
 from locodata.models import RobotSpec
@@ -60,7 +60,7 @@ class ObservationBuilder:
                        if t.feature == ROBOT_ENCODING or t.relative_to_default]
         if needs_robot and robot is None:
             raise LocoDataError(f"layout '{layout.name}' needs the robot ({needs_robot[0]}):"
-                                " pass robot=... to Policy.load or reset")
+                                " pass robot=... to Policy.load")
         for t in layout.terms:
             if t.feature == "action" and t.lag == 0:
                 raise LocoDataError(f"layout '{layout.name}': the current action cannot be an"
@@ -68,7 +68,10 @@ class ObservationBuilder:
         self.robot = robot
         self.width_of: dict[str, int] = {}
         self.max_lag: dict[str, int] = {}
-        for t, w in zip(layout.terms, self.widths):
+        cols, col = [], 0
+        for t, w in zip(layout.terms, self.widths, strict=True):
+            cols.append(slice(col, col + w))
+            col += w
             if t.feature != ROBOT_ENCODING:
                 self.width_of[t.feature] = w
                 self.max_lag[t.feature] = max(self.max_lag.get(t.feature, 0), t.lag)
@@ -76,8 +79,21 @@ class ObservationBuilder:
         # newest last; signals keep lag+1 frames (the current one), actions keep lag frames
         self.history = {
             f: np.zeros((num_envs, self.max_lag[f] + (f != "action"), w), np.float32)
-            for f, w in self.width_of.items()
+            for f, w in self.width_of.items() if self.max_lag[f] > 0
         }
+        default = np.asarray(robot.default_joint_pos, np.float32) if robot is not None else None
+        # (columns, feature, lag, offset): offset is subtracted (relative_to_default terms)
+        self._current: list[tuple[slice, str, Any]] = []
+        self._lagged: list[tuple[slice, str, int, Any]] = []
+        self._constant = np.zeros(self.dim, np.float32)  # robot encoding columns
+        for t, sl in zip(layout.terms, cols, strict=True):
+            offset = default if t.relative_to_default else None
+            if t.feature == ROBOT_ENCODING:
+                self._constant[sl] = np.asarray(robot.encoding(), np.float32)
+            elif t.lag == 0:
+                self._current.append((sl, t.feature, offset))
+            else:
+                self._lagged.append((sl, t.feature, t.lag, offset))
         self.count = np.zeros(num_envs, np.int64)
 
     def reset(self, env_ids: Sequence[int] | np.ndarray | None = None) -> None:
@@ -101,32 +117,32 @@ class ObservationBuilder:
 
     def build(self, obs: Mapping[str, Any]) -> np.ndarray:
         """Push this step's signals and return the raw layout vectors ``[N, D]``."""
-        for f in self.signals:
-            x = self._signal(obs, f)
+        now = {f: self._signal(obs, f) for f in self.signals}
+        for f, x in now.items():
+            h = self.history.get(f)
+            if h is not None:
+                h[:, :-1] = h[:, 1:]
+                h[:, -1] = x
+        out = np.empty((self.num_envs, self.dim), np.float32)
+        out[:] = self._constant
+        for sl, f, offset in self._current:
+            out[:, sl] = now[f] if offset is None else now[f] - offset
+        young = int(self.count.min())
+        for sl, f, lag, offset in self._lagged:
             h = self.history[f]
-            h[:, :-1] = h[:, 1:]
-            h[:, -1] = x
-        out = np.zeros((self.num_envs, self.dim), np.float32)
-        col = 0
-        for t, w in zip(self.layout.terms, self.widths):
-            if t.feature == ROBOT_ENCODING:
-                out[:, col:col + w] = np.asarray(self.robot.encoding(), np.float32)
-            else:
-                h = self.history[t.feature]
-                back = t.lag if t.feature == "action" else t.lag + 1
-                val = h[:, h.shape[1] - back] * (self.count >= t.lag)[:, None]
-                if t.relative_to_default:
-                    val = val - np.asarray(self.robot.default_joint_pos, np.float32)
-                    val *= (self.count >= t.lag)[:, None]
-                out[:, col:col + w] = val
-            col += w
+            val = h[:, h.shape[1] - (lag if f == "action" else lag + 1)]
+            if offset is not None:
+                val = val - offset
+            if young < lag:  # zero before the episode start, as the loader does
+                val = val * (self.count >= lag)[:, None]
+            out[:, sl] = val
         self.count += 1
         return out
 
     def record_action(self, action: np.ndarray) -> None:
         """Remember the action just taken (read by the next steps' ``action`` terms)."""
-        if "action" in self.history and self.history["action"].shape[1]:
-            h = self.history["action"]
+        h = self.history.get("action")
+        if h is not None:
             h[:, :-1] = h[:, 1:]
             h[:, -1] = action
 
@@ -134,7 +150,6 @@ class ObservationBuilder:
 def load_model(run: str | os.PathLike):
     """``(model, config dict, obs_mean, obs_std)`` of a run (torch)."""
     import torch
-
     from locodata.bc.model import GroqLoco, GroqLocoConfig
 
     path = ck.check_run_dir(run)
@@ -174,7 +189,7 @@ class Policy:
 
     @classmethod
     def load(cls, run: str | os.PathLike, *, backend: str = "torch", num_envs: int = 1,
-             robot: str | RobotSpec | None = None, threads: int | None = 1) -> Policy:
+             robot: str | RobotSpec | None = None, threads: int | None = None) -> Policy:
         """Load ``RUN/`` for ``num_envs`` environments.
 
         Args:
@@ -184,7 +199,8 @@ class Policy:
             num_envs: N, the leading dimension of batched inputs.
             robot: robot id or spec, needed only by layouts with a robot encoding or
                 default-relative joints.
-            threads: CPU threads for inference (None: the backend's default).
+            threads: CPU threads for inference. None leaves torch's global setting alone and
+                gives the onnxruntime session one thread (best for batch-1 control).
         """
         if backend not in BACKENDS:
             raise LocoDataError(f"unknown backend '{backend}' (torch, onnx)")
@@ -201,7 +217,7 @@ class Policy:
         else:
             from locodata.bc.export import OnnxRunner
 
-            runner = OnnxRunner(path / ck.ONNX_NAME, num_envs, threads)
+            runner = OnnxRunner(path / ck.ONNX_NAME, num_envs, threads or 1)
         return cls(path, cfg, runner, builder, backend)
 
     def reset(self, env_ids: Sequence[int] | np.ndarray | None = None) -> None:
@@ -258,7 +274,6 @@ class _TorchRunner:
 
     def __init__(self, run: Path, num_envs: int, threads: int | None) -> None:
         import torch
-
         from locodata.bc.step import PolicyStep
 
         if threads:

@@ -14,12 +14,12 @@ Example:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import torch
+from locodata.bc.model import GroqLoco, SingleQueryAttention
 from torch import Tensor
 from torch.nn import functional as F
-
-from locodata.bc.model import GroqLoco, SingleQueryAttention
 
 
 @dataclass
@@ -42,7 +42,8 @@ def _mha(att: SingleQueryAttention, query: Tensor, keys: Tensor, valid: Tensor) 
         query[None], keys.transpose(0, 1), keys.transpose(0, 1),
         embed_dim_to_check=att.dim, num_heads=att.heads,
         in_proj_weight=None,
-        in_proj_bias=torch.cat([att.q_proj.bias, torch.zeros_like(att.v_proj.bias), att.v_proj.bias]),
+        in_proj_bias=torch.cat([att.q_proj.bias, torch.zeros_like(att.v_proj.bias),
+                                att.v_proj.bias]),
         bias_k=None, bias_v=None, add_zero_attn=False, dropout_p=0.0,
         out_proj_weight=att.out_proj.weight, out_proj_bias=att.out_proj.bias,
         training=False, key_padding_mask=~valid, need_weights=False,
@@ -105,3 +106,31 @@ class ReferenceRunner:
             a, state = self.step(obs[:, t], state, None if reset is None else reset[:, t])
             outs.append(a)
         return torch.stack(outs, 1), state
+
+
+def reference_train_on_batch(
+    model: GroqLoco,
+    loss_fn: Any,
+    opt: torch.optim.Optimizer,
+    batch: Any,
+    *,
+    tbptt: int,
+    warm: bool,
+) -> Any:
+    """:func:`locodata.bc.epoch.train_on_batch` with the step-by-step model: every row of the
+    padded batch, every step, the masks doing the rest (the paper's procedure as written)."""
+    from locodata.bc.epoch import EpochResult, _accumulate
+
+    runner = ReferenceRunner(model)
+    res = EpochResult()
+    B, n_steps = batch.obs.shape[:2]
+    state = runner.initial_state(B)
+    for k in range(0, n_steps, tbptt):
+        opt.zero_grad(set_to_none=True)
+        sl = (slice(None), slice(k, k + tbptt))
+        pred, state = runner.run(batch.obs[sl], batch.first[sl], state=state)
+        _accumulate(res, loss_fn, pred, batch.action[sl], batch.mask[sl])
+        state = runner.initial_state(B) if warm else state.detach()
+        opt.step()
+        res.updates += 1
+    return res

@@ -17,6 +17,7 @@ Example:
 
 from __future__ import annotations
 
+import copy
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields
@@ -25,11 +26,13 @@ from typing import Any
 
 import numpy as np
 import torch
-
 from locodata.bc import checkpoint as ck
+from locodata.bc import distributed as dd
+from locodata.bc.epoch import EpochBatch, train_on_batch
 from locodata.bc.evaluate import action_mse, mean_action_mse
 from locodata.bc.loss import AdaptiveLoss
 from locodata.bc.model import ChunkState, GroqLoco, GroqLocoConfig
+
 from locodata.errors import LocoDataError, SelectionError
 
 # changing these on --resume would make the run something else
@@ -62,8 +65,10 @@ class TrainConfig:
         log_every: epochs between metric lines.
         threads: torch CPU threads (None: torch's default).
         rank, world_size: this process's share of the episodes in a distributed job; with
-            ``world_size > 1`` a ``torch.distributed`` process group must be initialised and
-            gradients are averaged over it.
+            ``world_size > 1`` a ``torch.distributed`` process group must be initialised,
+            ``batch`` is split over the ranks and gradients are averaged over them weighted by
+            frames (see :mod:`locodata.bc.distributed`).
+        device: where the model trains (``cpu``, ``cuda:N``).
     """
 
     data: str
@@ -89,6 +94,7 @@ class TrainConfig:
     threads: int | None = None
     rank: int = 0
     world_size: int = 1
+    device: str = "cpu"
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch", "window", "tbptt", "save_every", "log_every"):
@@ -148,18 +154,6 @@ def _select(ds: Any, cfg: TrainConfig) -> Any:
     return sub
 
 
-def _grad_sync(params: list[torch.nn.Parameter], world_size: int) -> None:
-    if world_size == 1:
-        return
-    import torch.distributed as dist
-
-    for p in params:
-        if p.grad is None:
-            p.grad = torch.zeros_like(p)
-        dist.all_reduce(p.grad, op=dist.ReduceOp.SUM)
-        p.grad /= world_size
-
-
 class Trainer:
     """One training run (see the module docstring); :func:`train` is the usual entry point."""
 
@@ -196,9 +190,8 @@ class Trainer:
                                      f" with val_fraction={cfg.val_fraction}")
             self.val_ds, ds = val, train_ds
         self.stats = ds.stats if ds.stats is not None else compute_stats(ds)
-        self.loader = locodata.Loader(ds, layout=self.layout, batch_size=cfg.batch,
-                                      mode="episodes", normalize=True, stats=self.stats,
-                                      seed=cfg.seed, rank=cfg.rank, world_size=cfg.world_size)
+        self.loader = dd.rank_loader(ds, layout=self.layout, stats=self.stats, batch=cfg.batch,
+                                     seed=cfg.seed, rank=cfg.rank, world_size=cfg.world_size)
         self.ds = ds
         norm = layout_normalization(self.layout, self.stats)
         self.obs_mean = np.concatenate([norm[t.label][0] for t in self.layout.terms])
@@ -211,9 +204,12 @@ class Trainer:
             "window": cfg.window,
         })
         torch.manual_seed(cfg.seed)
-        self.model = GroqLoco(self.model_config)
-        self.loss_fn = AdaptiveLoss(self.model_config.action_dim, cfg.delta)
+        self.device = torch.device(cfg.device)
+        self.model = GroqLoco(self.model_config).to(self.device)
+        self.loss_fn = AdaptiveLoss(self.model_config.action_dim, cfg.delta).to(self.device)
         self.params = list(self.model.parameters()) + list(self.loss_fn.parameters())
+        self.averager = (dd.GradientAverager(self.params, self.device) if cfg.world_size > 1
+                         else None)
         self.names = {id(p): n for n, p in self.named_parameters()}
         self.opt = torch.optim.Adam(self.params, lr=cfg.lr)
         self.epoch = self.updates = self.frames = 0
@@ -221,6 +217,7 @@ class Trainer:
         self.loss_first: float | None = None
         if resume:
             self._load_checkpoint()
+            dd.optimizer_state_to(self.opt, self.device)
         elif cfg.rank == 0:
             self._write_static()
 
@@ -236,7 +233,8 @@ class Trainer:
                                        ["train"])
         changed = [k for k in FIXED_ON_RESUME if getattr(stored, k) != getattr(cfg, k)]
         if changed:
-            diffs = ", ".join(f"{k}: {getattr(stored, k)!r} -> {getattr(cfg, k)!r}" for k in changed)
+            diffs = ", ".join(f"{k}: {getattr(stored, k)!r} -> {getattr(cfg, k)!r}"
+                              for k in changed)
             raise LocoDataError(f"{self.out}: cannot resume with a different {diffs}")
         return cfg
 
@@ -296,53 +294,41 @@ class Trainer:
         self.resumed_from = self.epoch
 
     # ---------------------------------------------------------------------------- training
-    def train_epoch(self) -> dict[str, Any]:
-        """Sample one batch and train on it chunk by chunk; returns the epoch's metrics."""
+    def train_epoch(self, batch: Any = None) -> dict[str, Any]:
+        """Sample one batch and train on it chunk by chunk; returns the epoch's metrics.
+
+        Args:
+            batch: train on this loader ``Batch`` instead of sampling one (e.g.
+                :func:`locodata.bc.distributed.global_batch` to replay a distributed run).
+        """
         cfg = self.cfg
         t0 = time.perf_counter()
-        batch = self.loader.sample(np.random.default_rng([cfg.seed, self.epoch, cfg.rank]))
-        order = np.argsort(-batch.lengths, kind="stable")  # longest first: active rows = prefix
-        lengths = batch.lengths[order]
-        obs = torch.from_numpy(batch.obs[order])
-        act = torch.from_numpy(batch.action[order])
-        mask = torch.from_numpy(batch.mask[order])
-        first = torch.from_numpy(batch.is_first[order])
-        n_steps = int(lengths.max())
-        if cfg.world_size > 1:
-            n_steps = _max_over_ranks(n_steps)
-        state = self.model.initial_state(len(order))
-        loss_sum = mse_sum = 0.0
-        frames = 0
+        if batch is None:
+            batch = self.loader.sample(dd.epoch_rng(cfg.seed, self.epoch, cfg.rank))
+        batch = dd.batch_to(EpochBatch.from_loader(batch), self.device)
+        n_steps = int(batch.lengths.max())
+        if self.averager is not None:
+            n_steps = dd.all_reduce_max(n_steps, self.device)
+            self.averager.plan(batch, cfg.tbptt, n_steps)
         warm = self.epoch < cfg.warmup
-        for k in range(0, n_steps, cfg.tbptt):
-            rows = int((lengths > k).sum())
-            self.opt.zero_grad(set_to_none=True)
-            if rows:
-                sl = (slice(0, rows), slice(k, k + cfg.tbptt))
-                state = state.rows(rows)
-                pred, state = self.model.forward_chunk(obs[sl], state, first[sl])
-                loss = self.loss_fn(pred, act[sl], mask[sl])
-                loss.backward()
-                n = int(mask[sl].sum())
-                frames += n
-                loss_sum += float(loss) * n
-                with torch.no_grad():
-                    err = ((pred - act[sl]) ** 2).mean(-1)
-                    mse_sum += float((err * mask[sl]).sum())
-                state = state.reset() if warm else state.detach()
-            _grad_sync(self.params, cfg.world_size)
-            self.opt.step()
-            self.updates += 1
+        res = train_on_batch(self.model, self.loss_fn, self.opt, batch, tbptt=cfg.tbptt,
+                             warm=warm, n_steps=n_steps, before_step=self.averager)
+        if self.averager is not None:  # metrics of the global batch, on every rank
+            res.loss_sum, res.mse_sum, total = dd.all_reduce_sum(
+                [res.loss_sum, res.mse_sum, res.frames], self.device)
+            res.frames = int(round(total))
+        self.updates += res.updates
+        frames = res.frames
         dt = time.perf_counter() - t0
         self.epoch += 1
         self.frames += frames
         self.seconds += dt
-        loss_mean = loss_sum / max(frames, 1)
+        loss_mean = res.loss_sum / max(frames, 1)
         if self.loss_first is None:
             self.loss_first = loss_mean
         return {
             "epoch": self.epoch, "updates": self.updates, "loss": loss_mean,
-            "action_mse": mse_sum / max(frames, 1), "frames": frames,
+            "action_mse": res.mse_sum / max(frames, 1), "frames": frames,
             "frames_per_s": frames / dt if dt > 0 else 0.0, "seconds": dt,
             "sigma": self.loss_fn.sigma.tolist(), "warmup": warm,
         }
@@ -381,7 +367,8 @@ class Trainer:
             action_names=self.action_names, resumed_from=self.resumed_from,
         )
         if self.val_ds is not None:
-            rep.val_action_mse = action_mse(self.model, self.val_ds, self.layout, self.stats,
+            model = self.model if self.device.type == "cpu" else copy.deepcopy(self.model).cpu()
+            rep.val_action_mse = action_mse(model, self.val_ds, self.layout, self.stats,
                                             chunk=self.cfg.tbptt)
             train_mean = self.loader.columns["action"].mean(0)
             rep.val_baseline_mse = mean_action_mse(self.val_ds, train_mean)
@@ -394,14 +381,6 @@ def _json_line(m: dict[str, Any]) -> str:
     import json
 
     return json.dumps(m) + "\n"
-
-
-def _max_over_ranks(value: int) -> int:
-    import torch.distributed as dist
-
-    t = torch.tensor([value])
-    dist.all_reduce(t, op=dist.ReduceOp.MAX)
-    return int(t.item())
 
 
 def train(cfg: TrainConfig, *, resume: bool = False,

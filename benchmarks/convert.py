@@ -2,7 +2,7 @@
 
 Run:
     python benchmarks/convert.py                 # 100 episodes x 1000 frames, privileged signals
-    python benchmarks/convert.py --frames 20000  # smaller
+    python benchmarks/convert.py --frames 20000  # smaller (whole groups of 20 x 1000 frames)
 
 Measured (best of ``--repeats``):
 
@@ -61,8 +61,13 @@ def make_source(root: Path, frames: int) -> Any:
     length = 1000
     per_group = max(1, round(frames / (length * len(robots) * len(terrains))))
     return make_synthetic_dataset(
-        root, robots=robots, terrains=terrains, episodes_per_group=per_group, length=length,
-        privileged=True, seed=0,
+        root,
+        robots=robots,
+        terrains=terrains,
+        episodes_per_group=per_group,
+        length=length,
+        privileged=True,
+        seed=0,
     )
 
 
@@ -92,7 +97,6 @@ def bench_hf(ds: Any, work: Path, repeats: int) -> dict[str, float]:
     cache = work / "hf-cache"
     os.environ["HF_HOME"] = str(cache)
     import datasets
-
     from locodata.converters.hf import shard_files, to_hf_dataset
 
     files = shard_files(ds)
@@ -119,12 +123,14 @@ def bench_mcap(ds: Any, work: Path, repeats: int) -> dict[str, float]:
     for profile in ("json", "ros2"):
         target = work / f"mcap-{profile}"
         out[f"mcap-{profile}-export"] = timed(
-            lambda t=target, p=profile: to_mcap(ds, t, profile=p), repeats,
+            lambda t=target, p=profile: to_mcap(ds, t, profile=p),
+            repeats,
             lambda t=target: shutil.rmtree(t, ignore_errors=True),
         )
         back = work / f"mcap-{profile}-back"
         out[f"mcap-{profile}-import"] = timed(
-            lambda t=target, b=back: from_mcap(t, b, fps=ds.fps), repeats,
+            lambda t=target, b=back: from_mcap(t, b, fps=ds.fps),
+            repeats,
             lambda b=back: shutil.rmtree(b, ignore_errors=True),
         )
     return out
@@ -140,8 +146,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     try:
         t0 = time.perf_counter()
         ds = make_source(work / "src", args.frames)
-        print(f"source: {ds.num_episodes} episodes, {ds.num_frames} frames, "
-              f"{len(ds.features)} features, made in {time.perf_counter() - t0:.1f}s")
+        print(
+            f"source: {ds.num_episodes} episodes, {ds.num_frames} frames, "
+            f"{len(ds.features)} features, made in {time.perf_counter() - t0:.1f}s"
+        )
         src_mb = sum(s.bytes for s in ds.manifest.shards) / 1e6
         times: dict[str, float] = {"baseline": bench_baseline(ds, work, args.repeats)}
         extra = bench_lerobot(ds, work, args.repeats)
@@ -160,8 +168,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 "ratio_to_baseline": round(sec / times["baseline"], 2),
             }
             r = rows[name]
-            print(f"{name:<20}{r['seconds']:>9.3f}{r['mb_per_s']:>9.1f}{r['frames_per_s']:>12,}"
-                  f"{r['ratio_to_baseline']:>12.2f}")
+            print(
+                f"{name:<20}{r['seconds']:>9.3f}{r['mb_per_s']:>9.1f}{r['frames_per_s']:>12,}"
+                f"{r['ratio_to_baseline']:>12.2f}"
+            )
         result = {
             "benchmark": "convert",
             "frames": ds.num_frames,
@@ -169,7 +179,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             "source_mb": round(src_mb, 2),
             "lerobot_mb": round(lerobot_mb, 2),
             "repeats": args.repeats,
-            "machine": f"{platform.machine()} {os.cpu_count()} cpu, python {sys.version.split()[0]}",
+            "machine": f"{platform.machine()} {os.cpu_count()} cpu, "
+            f"python {sys.version.split()[0]}",
             "results": rows,
             "mcap_measured": bool(mcap),
         }

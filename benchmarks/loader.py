@@ -51,6 +51,17 @@ LENGTHS = (200, 1000)
 CACHE_VERSION = 1
 
 
+def cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
 def peak_rss_mb() -> float:
     """This process's peak resident set (VmHWM: unlike ru_maxrss, not inherited from a parent
     through fork + exec)."""
@@ -182,8 +193,17 @@ def per_frame_batches(frames: Any, starts: np.ndarray, lengths: np.ndarray,
 def lerobot_frames_per_s(path: Path, episodes: int) -> float | None:
     """``LeRobotDataset.__getitem__`` frames/s on an export of a few episodes (None if absent)."""
     code = (
-        "import sys, time, tempfile, locodata\n"
+        "import sys, time, tempfile, importlib.util, pathlib, torch, locodata\n"
         "from locodata.converters.lerobot import to_lerobot\n"
+        # CPU torch with a CUDA torchvision wheel: define the ops its import registers fakes for
+        "spec = importlib.util.find_spec('torchvision')\n"
+        "ext = spec and next(pathlib.Path(spec.origin).parent.glob('_C*.so'), None)\n"
+        "try:\n"
+        "    torch.ops.load_library(str(ext)) if ext else None\n"
+        "except (OSError, RuntimeError):\n"
+        "    for op in ('nms', 'qnms'):\n"
+        "        torch.library.define(f'torchvision::{op}',"
+        " '(Tensor dets, Tensor scores, float iou_threshold) -> Tensor')\n"
         "from lerobot.datasets.lerobot_dataset import LeRobotDataset\n"
         f"ds = locodata.open({str(path)!r})\n"
         f"sub = ds.select(episodes=ds.episode_indices[:{episodes}])\n"
@@ -222,13 +242,14 @@ def measure(path: Path, batches: int, window: int, seed: int) -> dict[str, Any]:
     out["loader_table_mb"] = loader.nbytes() / 1e6
     loader.sample()  # warm-up
     valid = padded = 0
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     for _ in range(batches):
         b = loader.sample()
         valid += b.num_frames
         padded += b.mask.size
     out["episodes_s"] = time.perf_counter() - start
     out["frames_per_s"] = valid / out["episodes_s"]
+    out["frames_per_cpu_s"] = valid / (time.process_time() - cpu)
     out["episodes_valid_fraction"] = valid / padded
     out["batch_shape"] = list(b.obs.shape)
     del loader, b
@@ -239,10 +260,11 @@ def measure(path: Path, batches: int, window: int, seed: int) -> dict[str, Any]:
                        normalize=True, seed=seed)
     build_s = time.perf_counter() - start
     n = 0
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     for b in chunks:
         n += b.num_frames
     out["chunks_epoch_s"] = time.perf_counter() - start
+    out["chunks_frames_per_cpu_s"] = n / (time.process_time() - cpu)
     out["chunks_build_s"] = build_s
     out["chunks_frames_per_s"] = n / out["chunks_epoch_s"]
     out["chunks_frames"] = n
@@ -262,8 +284,10 @@ def measure(path: Path, batches: int, window: int, seed: int) -> dict[str, Any]:
         frames = cls(ds)
         rows = rng.choice(len(ds.lengths), size=count, replace=False)
         per_frame_batches(frames, starts, ds.lengths, rows[:1], mean, std)  # warm-up
+        cpu = time.process_time()
         got, secs = per_frame_batches(frames, starts, ds.lengths, rows, mean, std)
         out[f"{name}_getitem_frames_per_s"] = got / secs
+        out[f"{name}_getitem_frames_per_cpu_s"] = got / (time.process_time() - cpu)
         del frames
         gc.collect()
     out["data_mb"] = frame_data_bytes(ds) / 1e6
@@ -307,28 +331,38 @@ def main(argv: list[str] | None = None) -> int:
         ("dataset", f"{m['frames']} frames, {m['episodes']} episodes, {m['robots']} robots,"
                     f" {m['disk_mb']:.0f} MB on disk, {m['data_mb']:.0f} MB decompressed"
                     + (f" (built in {build_s:.0f} s)" if build_s else " (cached)")),
-        ("episodes B=400 (paper)", f"{m['frames_per_s']:,.0f} frames/s, batch {m['batch_shape']},"
+        ("episodes B=400 (paper)", f"{m['frames_per_s']:,.0f} frames/s"
+                                   f" ({m['frames_per_cpu_s']:,.0f} per CPU-second),"
+                                   f" batch {m['batch_shape']},"
                                    f" {m['episodes_valid_fraction']:.0%} valid"),
-        (f"chunks B=400 T={args.window}", f"{m['chunks_frames_per_s']:,.0f} frames/s"),
+        (f"chunks B=400 T={args.window}", f"{m['chunks_frames_per_s']:,.0f} frames/s"
+                                          f" ({m['chunks_frames_per_cpu_s']:,.0f} per CPU-s)"),
         ("loader build", f"{m['loader_build_s']:.2f} s, table {m['loader_table_mb']:.0f} MB"),
-        ("per-frame getitem, arrow", f"{base:,.0f} frames/s"),
-        ("per-frame getitem, numpy", f"{m['numpy_getitem_frames_per_s']:,.0f} frames/s"),
-        ("LeRobotDataset getitem", "not measured" if lerobot is None else f"{lerobot:,.0f} frames/s"),
+        ("per-frame getitem, arrow", f"{base:,.0f} frames/s"
+                                     f" ({m['arrow_getitem_frames_per_cpu_s']:,.0f} per CPU-s)"),
+        ("per-frame getitem, numpy", f"{m['numpy_getitem_frames_per_s']:,.0f} frames/s"
+                                     f" ({m['numpy_getitem_frames_per_cpu_s']:,.0f} per CPU-s)"),
+        ("LeRobotDataset getitem",
+         "not measured" if lerobot is None else f"{lerobot:,.0f} frames/s"),
         ("ratio episodes / arrow getitem", f"{m['frames_per_s'] / base:,.0f}x"),
         ("ratio episodes / numpy getitem",
          f"{m['frames_per_s'] / m['numpy_getitem_frames_per_s']:,.1f}x"),
-        ("peak RSS", f"{m['peak_rss_mb']:.0f} MB = {m['peak_rss_mb'] / m['data_mb']:.2f}x the data"),
+        ("peak RSS",
+         f"{m['peak_rss_mb']:.0f} MB = {m['peak_rss_mb'] / m['data_mb']:.2f}x the data"),
     ]
     for k, v in rows:
         print(f"{k:34s} {v}")
-    print(f"machine: {platform.machine()} {platform.processor() or ''}, {os.cpu_count()} CPUs,"
-          f" python {platform.python_version()}")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"machine: {platform.machine()} {cpu_model()}, {os.cpu_count()} CPUs, load average"
+          f" {load:.1f}, python {platform.python_version()}")
     result = {
         "frames_per_s": round(m["frames_per_s"]),
         "baseline_frames_per_s": round(base),
         "ratio": round(m["frames_per_s"] / base, 1),
         "peak_rss_mb": round(m["peak_rss_mb"], 1),
+        "frames_per_cpu_s": round(m["frames_per_cpu_s"]),
         "chunks_frames_per_s": round(m["chunks_frames_per_s"]),
+        "chunks_frames_per_cpu_s": round(m["chunks_frames_per_cpu_s"]),
         "numpy_getitem_frames_per_s": round(m["numpy_getitem_frames_per_s"]),
         "ratio_vs_numpy_getitem": round(m["frames_per_s"] / m["numpy_getitem_frames_per_s"], 2),
         "lerobot_getitem_frames_per_s": None if lerobot is None else round(lerobot),

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
 from locodata.converters.lerobot_source import LeRobotSource, open_lerobot, read_parquet
 from locodata.converters.lerobot_spec import (
     LOCODATA_EXPORT_FORMAT,
@@ -44,7 +45,7 @@ from locodata.errors import FormatError, LocoDataError
 from locodata.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
 from locodata.models import FeatureSpec, Manifest, RobotSpec
 from locodata.reader import Dataset, open_dataset
-from locodata.tables import EPISODE_COLUMNS
+from locodata.tables import EPISODE_COLUMNS, EPISODE_SCHEMA
 from locodata.terrain import TerrainSpec
 from locodata.writer import DatasetWriter, write_manifest
 
@@ -147,7 +148,10 @@ class LeRobotMapping:
         if not isinstance(by_task, dict):
             raise MappingError(f"{where}: 'terrain_by_task' must map task strings to terrains")
         for terrain in [data.get("terrain", "flat"), *by_task.values()]:
-            TerrainSpec.parse(str(terrain))
+            try:
+                TerrainSpec.parse(str(terrain))
+            except LocoDataError as exc:
+                raise MappingError(f"{where}: {exc}") from None
         return cls(
             features={
                 k: FeatureSource.parse(v, f"{where}: features.{k}") for k, v in feats.items()
@@ -232,13 +236,14 @@ def load_mapping(mapping: str | os.PathLike | dict | LeRobotMapping) -> LeRobotM
     path = Path(mapping)
     try:
         text = path.read_text()
-    except OSError as exc:
-        raise MappingError(f"{path}: cannot read the mapping file ({exc.strerror})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        why = getattr(exc, "strerror", None) or "not UTF-8 text"
+        raise MappingError(f"{path}: cannot read the mapping file ({why})") from None
     try:
         if path.suffix in (".yaml", ".yml"):
-            import yaml
+            from locodata.io import load_yaml
 
-            data = yaml.safe_load(text)
+            data = load_yaml(text)
         else:
             data = json.loads(text)
     except Exception as exc:  # noqa: BLE001 - yaml and json raise different types
@@ -309,6 +314,10 @@ def _import_locodata(src: LeRobotSource, root: Path) -> None:
     ep_path = src.root / meta.get("episodes_file", "meta/locodata_episodes.parquet")
     episodes = read_parquet(ep_path, "locodata episodes table")
     rows = _episode_records(ep_path, episodes)
+    undefined = sorted({r["robot_id"] for r in rows} - set(manifest.robots))
+    if undefined:
+        raise FormatError(f"{ep_path}: episodes name robot(s) {undefined} that"
+                          f" {LOCODATA_META_PATH} does not define")
     lengths = src.episodes["length"].to_numpy()
     if len(rows) != src.num_episodes or any(
         int(r["length"]) != int(n) for r, n in zip(rows, lengths, strict=True)
@@ -341,21 +350,25 @@ def _import_locodata(src: LeRobotSource, root: Path) -> None:
                     name: _shaped(arrays[keys[name]][sl], spec)
                     for name, spec in manifest.features.items()
                 }
-                writer.begin_episode(
-                    robot_id=r["robot_id"],
-                    terrain=r["terrain"],
-                    skill=r["skill"],
-                    expert=r["expert"],
-                    command=r["command"],
-                    seed=r["seed"],
-                    perturbation=r["perturbation"],
-                    extra=r["extra"],
-                )
-                writer.add_steps(**signals)
                 terminated = bool(arrays["next.terminated"][sl][-1, 0]) if flags else None
-                writer.end_episode(
-                    success=r["success"], termination=r["termination"], terminated=terminated
-                )
+                try:
+                    writer.begin_episode(
+                        robot_id=r["robot_id"],
+                        terrain=r["terrain"],
+                        skill=r["skill"],
+                        expert=r["expert"],
+                        command=r["command"],
+                        seed=r["seed"],
+                        perturbation=r["perturbation"],
+                        extra=r["extra"],
+                    )
+                    writer.add_steps(**signals)
+                    writer.end_episode(
+                        success=r["success"], termination=r["termination"], terminated=terminated
+                    )
+                except LocoDataError as exc:
+                    writer.abort_episode()
+                    raise FormatError(f"{src.root}: episode {pos}: {exc}") from None
     restored = open_dataset(root).manifest.model_copy(
         update={"created": manifest.created, "roles": manifest.roles, "setting": manifest.setting}
     )
@@ -366,10 +379,24 @@ def _episode_records(path: Path, table) -> list[dict[str, Any]]:
     missing = [c for c in EPISODE_COLUMNS if c not in table.column_names]
     if missing:
         raise FormatError(f"{path}: missing column(s) {', '.join(missing)}")
-    rows = table.select(list(EPISODE_COLUMNS)).to_pylist()
+    nulls = [c for c in EPISODE_COLUMNS if c != "seed" and table[c].null_count]
+    if nulls:
+        raise FormatError(f"{path}: null values in column(s) {', '.join(nulls)}")
+    try:
+        table = table.select(list(EPISODE_COLUMNS)).cast(EPISODE_SCHEMA)
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError, pa.ArrowTypeError) as exc:
+        raise FormatError(f"{path}: columns have the wrong types ({' '.join(str(exc).split())[:200]})"
+                          ) from None
+    rows = table.to_pylist()
     for r in rows:
         for k in ("terrain_params", "perturbation", "extra"):
-            r[k] = json.loads(r[k]) if r[k] else {}
+            try:
+                r[k] = json.loads(r[k]) if r[k] else {}
+                if not isinstance(r[k], dict):
+                    raise ValueError
+            except (ValueError, RecursionError):
+                raise FormatError(f"{path}: episode {r['episode_index']}: '{k}' is not a JSON"
+                                  " object") from None
     return rows
 
 

@@ -8,6 +8,7 @@ Example:
 from __future__ import annotations
 
 import os
+import string
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -176,6 +177,7 @@ def open_lerobot(src: str | os.PathLike) -> LeRobotSource:
     for key in ("index", "episode_index", "frame_index"):
         if key not in info["features"]:
             raise FormatError(f"{info_path}: features lack the default column '{key}'")
+    _check_info_values(info_path, info)
     ep_dir = root / EPISODES_DIR
     ep_files = sorted(ep_dir.glob("*/*.parquet"))
     if not ep_files:
@@ -199,6 +201,44 @@ def open_lerobot(src: str | os.PathLike) -> LeRobotSource:
     loco_path = root / LOCODATA_META_PATH
     locodata = read_json(loco_path, "locodata metadata") if loco_path.exists() else None
     return LeRobotSource(root=root, info=info, episodes=episodes, tasks=tasks, locodata=locodata)
+
+
+#: Largest number of values one feature of a frame may hold (a guard against absurd shapes).
+MAX_FEATURE_VALUES = 1 << 20
+
+
+def _check_info_values(info_path: Path, info: dict[str, Any]) -> None:
+    """Types and ranges of the info.json values the importer relies on."""
+    fps = info["fps"]
+    if isinstance(fps, bool) or not isinstance(fps, int | float) or not 0 < fps < float("inf"):
+        raise FormatError(f"{info_path}: fps must be a positive number, got {fps!r}")
+    for key in ("total_episodes", "total_frames"):
+        value = info[key]
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise FormatError(f"{info_path}: {key} must be a non-negative integer, got {value!r}")
+    for name, feat in info["features"].items():
+        shape = feat["shape"]
+        if not isinstance(shape, list | tuple) or not all(
+            isinstance(d, int) and not isinstance(d, bool) and d > 0 for d in shape
+        ) or int(np.prod(shape, dtype=np.float64)) > MAX_FEATURE_VALUES:
+            raise FormatError(f"{info_path}: feature '{name}' has an invalid shape {shape!r}")
+        if not isinstance(feat["dtype"], str):
+            raise FormatError(f"{info_path}: feature '{name}' has an invalid dtype")
+    template = info["data_path"]
+    try:
+        if not isinstance(template, str):
+            raise TypeError
+        fields = {f for _, f, _, _ in string.Formatter().parse(template) if f is not None}
+        if not fields <= {"chunk_index", "file_index"}:
+            raise KeyError
+        example = template.format(chunk_index=0, file_index=0)
+    except (TypeError, ValueError, KeyError, IndexError):
+        raise FormatError(f"{info_path}: data_path {template!r} is not a path template with"
+                          " {chunk_index} and {file_index}") from None
+    if not example or Path(example).is_absolute() or ".." in Path(example).parts or (
+        "\\" in example or "\x00" in example
+    ):
+        raise FormatError(f"{info_path}: data_path {template!r} leaves the dataset folder")
 
 
 def _check_episodes(info_path: Path, info: dict[str, Any], episodes: pa.Table) -> None:

@@ -185,9 +185,9 @@ def read_json(path: Path, what: str) -> Any:
         return json.loads(path.read_text())
     except FileNotFoundError:
         raise FormatError(f"{path}: {what} is missing") from None
-    except (ValueError, UnicodeDecodeError) as exc:
+    except (ValueError, UnicodeDecodeError, RecursionError) as exc:
         raise FormatError(
-            f"{path}: {what} is not valid JSON ({' '.join(str(exc).split())})"
+            f"{path}: {what} is not valid JSON ({' '.join(str(exc).split())[:200]})"
         ) from None
     except OSError as exc:
         raise FormatError(f"{path}: cannot read {what} ({exc.strerror})") from None

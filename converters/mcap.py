@@ -25,6 +25,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+from locodata.errors import LocoDataError
 from locodata.reader import Dataset, open_dataset
 
 from .mcap_common import (
@@ -156,14 +157,18 @@ def _import_exports(files: list[Path], out: Path, overwrite: bool) -> None:
             for ep in episodes:
                 arrays = read_episode(ep)
                 rec = ep.record
-                writer.begin_episode(
-                    robot_id=rec["robot_id"], terrain=rec["terrain"], skill=rec["skill"],
-                    expert=rec["expert"], command=rec["command"], seed=rec["seed"],
-                    perturbation=rec["perturbation"], extra=rec["extra"],
-                )
-                writer.add_steps(**arrays)
-                writer.end_episode(success=rec["success"], termination=rec["termination"],
-                                   terminated=rec.get("terminated"))
+                try:
+                    writer.begin_episode(
+                        robot_id=rec["robot_id"], terrain=rec["terrain"], skill=rec["skill"],
+                        expert=rec["expert"], command=rec["command"], seed=rec["seed"],
+                        perturbation=rec["perturbation"], extra=rec["extra"],
+                    )
+                    writer.add_steps(**arrays)
+                    writer.end_episode(success=rec["success"], termination=rec["termination"],
+                                       terminated=rec.get("terminated"))
+                except LocoDataError as exc:
+                    writer.abort_episode()
+                    raise McapConversionError(f"{ep.path}: {exc}") from None
         _restore_manifest_fields(tmp, m)
 
 
@@ -212,12 +217,16 @@ def _import_recordings(
         ) as writer:
             for path in files:
                 rec = resample(path, tm, fps)
-                writer.begin_episode(
-                    robot_id=tm.robot.id, terrain=ep.get("terrain", "flat"),
-                    skill=ep.get("skill"), expert=str(ep.get("expert", "rosbag2")),
-                    command=rec.arrays["command"][0],
-                    extra={"source": path.name, "start_time_ns": rec.start_ns},
-                )
-                writer.add_steps(**rec.arrays)
-                writer.end_episode(success=bool(ep.get("success", True)),
-                                   termination=str(ep.get("termination", "time_limit")))
+                try:
+                    writer.begin_episode(
+                        robot_id=tm.robot.id, terrain=ep.get("terrain", "flat"),
+                        skill=ep.get("skill"), expert=str(ep.get("expert", "rosbag2")),
+                        command=rec.arrays["command"][0],
+                        extra={"source": path.name, "start_time_ns": rec.start_ns},
+                    )
+                    writer.add_steps(**rec.arrays)
+                    writer.end_episode(success=bool(ep.get("success", True)),
+                                       termination=str(ep.get("termination", "time_limit")))
+                except LocoDataError as exc:
+                    writer.abort_episode()
+                    raise McapConversionError(f"{path}: {exc}") from None

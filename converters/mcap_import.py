@@ -10,6 +10,7 @@ profile carries them as float64, the json profile as 9-significant-digit decimal
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -17,7 +18,9 @@ from typing import Any
 import numpy as np
 
 from locodata.errors import LocoDataError
-from locodata.models import FeatureSpec, RobotSpec
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from locodata.models import FeatureSpec, Provenance, RobotSpec
 
 from .mcap_channels import channel_plan
 from .mcap_common import (
@@ -29,6 +32,46 @@ from .mcap_common import (
     one_line,
     reading,
 )
+
+
+class _DatasetManifest(BaseModel):
+    """The manifest fields an import relies on (the record holds more)."""
+
+    model_config = ConfigDict(extra="allow")
+    name: str
+    fps: float = Field(gt=0, allow_inf_nan=False)
+    features: dict[str, FeatureSpec]
+    robots: dict[str, RobotSpec]
+    provenance: Provenance | None = None
+    description: str = ""
+    license: str = "CC-BY-4.0"
+    extra: dict[str, Any] = Field(default_factory=dict)
+
+
+class _EpisodeRecord(BaseModel):
+    """The episode record fields an import relies on."""
+
+    model_config = ConfigDict(extra="allow")
+    episode_index: int = Field(ge=0)
+    robot_id: str
+    terrain: str
+    skill: str
+    expert: str
+    command: list[float] = Field(min_length=3, max_length=3)
+    seed: int | None
+    perturbation: dict[str, Any]
+    extra: dict[str, Any]
+    success: bool
+    termination: str
+    length: int = Field(gt=0)
+    terminated: bool | None = None
+
+    @field_validator("command")
+    @classmethod
+    def _finite(cls, v: list[float]) -> list[float]:
+        if not all(math.isfinite(x) for x in v):
+            raise ValueError("command must be 3 finite numbers")
+        return v
 
 
 @dataclass
@@ -79,7 +122,7 @@ def _record(path: Path, metadata: dict[str, dict[str, str]], name: str) -> Any:
         raise McapConversionError(f"{path}: metadata record '{name}' is missing")
     try:
         return json.loads(rec["json"])
-    except (KeyError, ValueError) as exc:
+    except (KeyError, ValueError, RecursionError) as exc:
         raise McapConversionError(
             f"{path}: metadata record '{name}' is not valid ({one_line(exc)})"
         ) from None
@@ -103,6 +146,15 @@ def open_episode_file(path: Path, metadata: dict[str, dict[str, str]]) -> Episod
         raise McapConversionError(
             f"{path}: locodata metadata is not valid ({one_line(exc)})"
         ) from None
+    try:
+        _DatasetManifest.model_validate(manifest)
+        _EpisodeRecord.model_validate(record)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        loc = ".".join(str(p) for p in err["loc"])
+        raise McapConversionError(
+            f"{path}: locodata metadata field '{loc}': {err['msg']}"
+        ) from None
     ep = EpisodeFile(path, dataset, robot, record)
     if ep.profile not in ("json", "ros2"):
         raise McapConversionError(f"{path}: unknown export profile '{ep.profile}'")
@@ -118,24 +170,13 @@ def read_episode(ep: EpisodeFile) -> dict[str, np.ndarray]:
     features = ep.features
     plan = [ch for ch in channel_plan(ep.profile, features, ep.robot) if ch.features]
     by_topic = {ch.topic: ch for ch in plan}
-    payloads: dict[str, list[bytes | None]] = {t: [None] * length for t in by_topic}
     counts = dict.fromkeys(by_topic, 0)
     with reading(path), open(path, "rb") as f:
         reader = make_reader(f, validate_crcs=True)
         summary = reader.get_summary()
         if summary is not None:
-            present = {c.topic: summary.schemas.get(c.schema_id) for c in summary.channels.values()}
-            for topic, ch in by_topic.items():
-                if topic not in present:
-                    raise McapConversionError(
-                        f"{path}: channel '{topic}' ({', '.join(ch.features)}) is missing"
-                    )
-                schema = present[topic]
-                if schema is not None and schema.name != ch.schema_name:
-                    raise McapConversionError(
-                        f"{path}: channel '{topic}' has schema '{schema.name}', expected "
-                        f"'{ch.schema_name}'"
-                    )
+            _check_channels(path, summary, by_topic, length)
+        payloads: dict[str, list[bytes | None]] = {t: [None] * length for t in by_topic}
         for _, channel, message in reader.iter_messages(topics=list(by_topic),
                                                         log_time_order=False):
             slots = payloads[channel.topic]
@@ -165,6 +206,28 @@ def read_episode(ep: EpisodeFile) -> dict[str, np.ndarray]:
         for name, values in decoded.items():
             arrays[name] = _as_feature(path, topic, name, values, features[name], length)
     return arrays
+
+
+def _check_channels(path: Path, summary: Any, by_topic: dict[str, Any], length: int) -> None:
+    """Every planned channel is present, has the planned schema and one message per frame."""
+    present = {c.topic: c for c in summary.channels.values()}
+    stats = summary.statistics
+    for topic, ch in by_topic.items():
+        if topic not in present:
+            raise McapConversionError(
+                f"{path}: channel '{topic}' ({', '.join(ch.features)}) is missing"
+            )
+        schema = summary.schemas.get(present[topic].schema_id)
+        if schema is not None and schema.name != ch.schema_name:
+            raise McapConversionError(
+                f"{path}: channel '{topic}' has schema '{schema.name}', expected "
+                f"'{ch.schema_name}'"
+            )
+        count = stats.channel_message_counts.get(present[topic].id) if stats else None
+        if count is not None and count != length:
+            raise McapConversionError(
+                f"{path}: channel '{topic}' has {count} messages, the episode has {length} frames"
+            )
 
 
 def _as_feature(

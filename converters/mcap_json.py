@@ -60,7 +60,10 @@ def _render(template: str, sec: np.ndarray, nsec: np.ndarray, blocks: Sequence[n
 
 
 def _loads(payloads: Sequence[bytes]) -> list[dict]:
-    return [json.loads(p) for p in payloads]
+    msgs = json.loads(b"[" + b",".join(payloads) + b"]")  # one parse for the whole channel
+    if len(msgs) != len(payloads):
+        raise ValueError("a message holds more than one JSON value")
+    return msgs
 
 
 def json_channels(features: Mapping[str, FeatureSpec], spec: RobotSpec) -> list[Channel]:

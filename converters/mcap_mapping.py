@@ -113,13 +113,14 @@ def _read(mapping: str | os.PathLike | dict[str, Any]) -> tuple[str, dict[str, A
     path = Path(mapping)
     try:
         text = path.read_text()
-    except OSError as exc:
-        raise _fail(str(path), f"cannot read the mapping file ({exc.strerror})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        why = getattr(exc, "strerror", None) or "not UTF-8 text"
+        raise _fail(str(path), f"cannot read the mapping file ({why})") from None
     try:
         if path.suffix in (".yaml", ".yml"):
-            import yaml
+            from locodata.io import load_yaml
 
-            data = yaml.safe_load(text)
+            data = load_yaml(text)
         else:
             data = json.loads(text)
     except Exception as exc:  # noqa: BLE001 - yaml and json raise different types

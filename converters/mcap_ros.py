@@ -33,6 +33,7 @@ def _vec(row, keys: str = "xyz") -> dict[str, float]:
 
 
 def ros_channels(features: Mapping[str, FeatureSpec], spec: RobotSpec) -> list[Channel]:
+    """The ROS 2-profile channels of an episode with these features and this robot."""
     names = list(spec.joint_names)
     nj = len(names)
     has_torque = "joint_torque" in features

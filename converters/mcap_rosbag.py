@@ -206,6 +206,13 @@ def _read_topics(path: Path, mapping: TopicMapping) -> tuple[dict[str, np.ndarra
                         f"{path}: topic '{topic}' uses message encoding '{enc}' "
                         f"(supported: {', '.join(ENCODINGS)})"
                     )
+                schema = summary.schemas.get(channels[topic].schema_id)
+                if enc == "cdr" and (schema is None or schema.encoding != "ros2msg"):
+                    found = schema.encoding if schema is not None else "none"
+                    raise McapConversionError(
+                        f"{path}: topic '{topic}' has a '{found}' schema; CDR topics need a "
+                        "'ros2msg' message definition (IDL schemas are not supported)"
+                    )
         for _, channel, message, decoded in reader.iter_decoded_messages(
             topics=list(topics), log_time_order=False
         ):

@@ -91,6 +91,43 @@ def table_to_parquet_bytes(table: pa.Table, *, compression: str = "zstd") -> byt
     return sink.getvalue()
 
 
+#: Most values a YAML file may expand to (aliases let a tiny file expand exponentially).
+MAX_YAML_VALUES = 1_000_000
+
+
+def load_yaml(text: str) -> Any:
+    """``yaml.safe_load`` that refuses documents expanding to more than
+    :data:`MAX_YAML_VALUES` values through aliases (a "billion laughs" file would otherwise
+    hang whatever walks the result).
+
+    Raises:
+        ValueError: the document expands too far (yaml errors pass through as they are).
+    """
+    import yaml
+
+    data = yaml.safe_load(text)
+    sizes: dict[int, int] = {}
+
+    def expanded(obj: Any) -> int:
+        key = id(obj)
+        if key in sizes:
+            return sizes[key]
+        sizes[key] = MAX_YAML_VALUES + 1  # a cycle counts as too large
+        children = obj.values() if isinstance(obj, dict) else obj if isinstance(obj, list) else ()
+        total = 1
+        for child in children:
+            total += expanded(child) if isinstance(child, dict | list) else 1
+            if total > MAX_YAML_VALUES:
+                break
+        sizes[key] = total
+        return total
+
+    if isinstance(data, dict | list) and expanded(data) > MAX_YAML_VALUES:
+        raise ValueError(f"the document expands to more than {MAX_YAML_VALUES} values"
+                         " (YAML aliases)")
+    return data
+
+
 def check_relative(path: str, *, what: str) -> str:
     """Refuse absolute paths, ``..`` and backslashes: every manifest path stays inside."""
     p = PurePosixPath(path)

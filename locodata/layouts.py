@@ -88,7 +88,7 @@ class Layout:
     def names(self, features: Mapping[str, FeatureSpec]) -> list[str]:
         """Per-dimension names (e.g. ``action@-1.FL_hip``)."""
         out = []
-        for t, w in zip(self.terms, self.widths(features)):
+        for t, w in zip(self.terms, self.widths(features), strict=False):
             if t.feature == ROBOT_ENCODING:
                 sub = ROBOT_ENCODING_NAMES
             else:
@@ -132,7 +132,7 @@ class Layout:
         out = np.zeros(shape + (sum(widths),), np.float32)
         valid = index >= 0
         col = 0
-        for t, w in zip(self.terms, widths):
+        for t, w in zip(self.terms, widths, strict=False):
             block = out[..., col : col + w]
             if t.feature == ROBOT_ENCODING:
                 enc = np.array([r.encoding() for r in robots], np.float32)

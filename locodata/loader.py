@@ -133,7 +133,10 @@ class Loader:
         self.action_feature = action_feature
         self._epoch = 0
         self.features = ds.features
-        self.layout.widths(ds.features)
+        try:
+            self.layout.widths(ds.features)
+        except SelectionError as exc:
+            raise SelectionError(f"{ds.uri}: {exc}") from None
         if action_feature not in ds.features:
             raise SelectionError(f"{ds.uri}: no action feature '{action_feature}'")
         order = np.random.default_rng([seed, 7]).permutation(len(ds.episodes))
@@ -161,12 +164,14 @@ class Loader:
 
     # ------------------------------------------------------------------------ frame table
     def _build_table(self, ds: Dataset) -> None:
-        """Read the layout's features into ``self.table`` and plan the per-lag gathers.
+        """Read the layout's features into ``self.table`` and plan the gathers.
 
         The table holds one block per (feature, relative_to_default) the layout reads, the
-        action label shared with the action terms. Row ``n`` is what lagged terms read before
-        an episode starts (zeros) and row ``n + 1`` (= row -1) the all-zero padding row.
-        Normalisation is applied to each gathered block, so the table stays raw.
+        action label sharing the action terms' block. When normalising, every block but the
+        label's is stored normalised with the global stats (so a batch only copies it); terms
+        read from the label's block, kept raw so labels stay exact, are normalised per batch.
+        Row ``n`` is what lagged terms read before an episode starts (raw zeros, normalised
+        like the block) and row ``n + 1`` (= row -1) the padding row.
         """
         widths = self.layout.widths(self.features)
         blocks: dict[tuple[str, bool], tuple[int, int]] = {}  # key -> (column, width)
@@ -183,57 +188,76 @@ class Loader:
         table = np.empty((n + 2, sum(b[1] for b in blocks.values())), np.float32)
         table[n:] = 0.0
 
-        def view(key: tuple[str, bool]) -> np.ndarray:
+        def view(key: tuple[str, bool], rows: slice = slice(0, n)) -> np.ndarray:
             col, w = blocks[key]
-            return table[:n, col] if not self.features[key[0]].shape else table[:n, col : col + w]
+            return table[rows, col : col + w] if self.features[key[0]].shape else table[rows, col]
 
         homes: dict[str, tuple[str, bool]] = {}
         for key in blocks:
             homes.setdefault(key[0], key)
         self.starts = ds.fill_columns({f: view(k) for f, k in homes.items()})
-        relative = [k for k in blocks if k[1]]
-        if relative:
+        if any(k[1] for k in blocks):
             default = np.array([r.default_joint_pos for r in self.robot_specs], np.float32)
             row_robot = np.repeat(self.episode_robot, self.lengths)
-        for key in blocks:
-            if homes[key[0]] != key:
-                view(key)[...] = view(homes[key[0]])
-            if key[1]:
-                block = view(key)
-                for lo in range(0, n, _FILL_CHUNK_ROWS):
-                    hi = min(n, lo + _FILL_CHUNK_ROWS)
-                    block[lo:hi] -= default[row_robot[lo:hi]]
-        self.table = table
-        self._before_start = n
-        # per lag: the table's column span to gather and (obs column, span column, width) copies
-        plan: dict[int, list[tuple[int, int, int]]] = {0: []}
+        # per block: (mean, 1/std) of the first term reading it (lagged terms share their stats)
+        norms: dict[tuple[str, bool], tuple[np.ndarray, np.ndarray]] = {}
         self._enc = np.zeros((len(self.robot_specs) + 1, 0), np.float32)
         self._enc_col = 0
-        scale = np.ones(self.obs_dim, np.float32)
-        shift = np.zeros(self.obs_dim, np.float32)
+        copies: list[tuple[int, int, int, int]] = []  # (lag, obs column, table column, width)
         out_col = 0
         for t, w, key in zip(self.layout.terms, widths, term_keys, strict=True):
             mean, std = self.norm[t.label] if self.norm is not None else (0.0, 1.0)
+            if np.size(mean) not in (1, w):
+                raise SelectionError(f"stats: the entry for layout term '{t.label}' has"
+                                     f" {np.size(mean)} values, the term has {w}")
+            mean = np.broadcast_to(np.asarray(mean, np.float32), (w,))
+            inv = np.broadcast_to(1.0 / np.asarray(std, np.float32), (w,))
             if key is None:  # constant per robot: gathered normalised, last row = padding
                 self._enc = np.zeros((len(self.robot_specs) + 1, w), np.float32)
-                self._enc[:-1] = (np.array([r.encoding() for r in self.robot_specs]) - mean) / std
+                self._enc[:-1] = (np.array([r.encoding() for r in self.robot_specs]) - mean) * inv
                 self._enc_col = out_col
             else:
-                plan.setdefault(t.lag, []).append((out_col, blocks[key][0], w))
-                scale[out_col : out_col + w] = 1.0 / np.asarray(std, np.float32)
-                shift[out_col : out_col + w] = -np.asarray(mean, np.float32) * scale[
-                    out_col : out_col + w
-                ]
+                norms.setdefault(key, (mean, inv))
+                copies.append((t.lag, out_col, blocks[key][0], w))
             out_col += w
-        self._scale_shift = (scale, shift) if self.norm is not None else None
-        self._label_col = blocks[label_key][0]
-        label = (self._label_col, self.action_dim)
-        self._plan = {lag: _span_copies(copies, label if lag == 0 else None)
-                      for lag, copies in sorted(plan.items())}
+        for key in blocks:  # every variant starts from the raw values of its feature
+            if homes[key[0]] != key:
+                view(key)[...] = view(homes[key[0]])
+        for key in blocks:
+            stored = norms.get(key) if self.norm is not None and key != label_key else None
+            for lo in range(0, n, _FILL_CHUNK_ROWS):
+                rows = slice(lo, min(n, lo + _FILL_CHUNK_ROWS))
+                block = view(key, rows)
+                if key[1]:
+                    block -= default[row_robot[rows]]
+                if stored is not None:
+                    mean, inv = stored if block.ndim > 1 else (stored[0][0], stored[1][0])
+                    block -= mean
+                    block *= inv
+            if stored is not None:  # a raw zero before an episode starts, normalised
+                view(key, slice(n, n + 1))[...] = -stored[0] * stored[1]
+        self.table = table
+        self._before_start = n
+        # copies from the raw label block, normalising: (lag, obs col, table col, w, scale, shift)
+        label_col = blocks[label_key][0]
+        planned = []
+        for lag, oc, tc, w in copies:
+            if self.norm is not None and tc == label_col:
+                mean, inv = norms[label_key]
+                planned.append((lag, oc, tc, w, inv.copy(), (-mean * inv).astype(np.float32)))
+            else:
+                planned.append((lag, oc, tc, w, None, None))
+        self._label_col = label_col
+        self._copies = _merge_copies(planned)
+        self._lags = sorted({lag for lag, *_ in copies if lag > 0})
 
     def gather(self, flat_idx: np.ndarray, frame: np.ndarray, robot_rows: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray]:
         """Observations ``[B, T, D]`` and actions ``[B, T, A]`` for flat frame indices.
+
+        One ``take`` of whole table rows per block of batch rows; lagged terms are the same
+        gathered rows shifted along time (rows are consecutive frames of an episode), with the
+        first ``lag`` columns gathered separately and episode starts inside a row patched.
 
         Args:
             flat_idx: ``[B, T]`` rows of the frame table (``< 0`` = padding, gives zeros).
@@ -244,31 +268,50 @@ class Loader:
         valid = flat_idx >= 0
         obs = np.empty((B, T, self.obs_dim), np.float32)
         act = np.empty((B, T, self.action_dim), np.float32)
-        lag_idx = {
-            lag: flat_idx if lag == 0 else np.where(
-                valid, np.where(frame >= lag, flat_idx - lag, self._before_start), -1
-            )
-            for lag in self._plan
-        }
+        # the fast path: valid positions form a prefix of each row, consecutive frames of
+        # episodes (every batch the loader itself makes)
+        consecutive = T < 2 or bool(
+            (valid[:, :-1] >= valid[:, 1:]).all()
+            and ((flat_idx[:, 1:] == flat_idx[:, :-1] + 1) | (frame[:, 1:] == 0)
+                 | ~valid[:, 1:]).all()
+        )
+        heads = {}
+        for lag in self._lags:  # columns t < lag read frames before the batch row starts
+            h = min(lag, T)
+            src = flat_idx[:, :h] if consecutive else flat_idx
+            fr = frame[:, :h] if consecutive else frame
+            heads[lag] = np.where(src >= 0, np.where(fr >= lag, src - lag, self._before_start), -1)
         step = max(1, _GATHER_BLOCK_BYTES // max(1, T * self.table.shape[1] * 4))
+        lab, A = self._label_col, self.action_dim
+        norm = [None if scale is None else (scale, shift)
+                for *_, scale, shift in self._copies]
         for b0 in range(0, B, step):
             rows = slice(b0, b0 + step)
             out = obs[rows]
-            for lag, (lo, hi, copies) in self._plan.items():
-                # whole rows: np.take on a column slice would first copy the entire table
-                got = np.take(self.table, lag_idx[lag][rows], axis=0)[..., lo:hi]
-                for oc, sc, w in copies:
-                    out[..., oc : oc + w] = got[..., sc : sc + w]
+            got = np.take(self.table, flat_idx[rows], axis=0)
+            lagged = {lag: np.take(self.table, heads[lag][rows], axis=0) for lag in self._lags}
+            for (lag, oc, tc, w, *_), nrm in zip(self._copies, norm, strict=True):
                 if lag == 0:
-                    a = self._label_col - lo
-                    act[rows] = got[..., a : a + self.action_dim]
-            if self._scale_shift is not None:
-                out *= self._scale_shift[0]
-                out += self._scale_shift[1]
-                out *= valid[rows, :, None]
-            if self._enc.shape[1]:
-                w = self._enc.shape[1]
-                out[..., self._enc_col : self._enc_col + w] = self._enc[robot_rows[rows]]
+                    _put(out[..., oc : oc + w], got[..., tc : tc + w], nrm)
+                    continue
+                h = lagged[lag].shape[1]
+                _put(out[:, :h, oc : oc + w], lagged[lag][..., tc : tc + w], nrm)
+                if consecutive and T > lag:
+                    _put(out[:, lag:, oc : oc + w], got[:, : T - lag, tc : tc + w], nrm)
+            act[rows] = got[..., lab : lab + A]
+        if consecutive and self._lags:  # episode starts inside a row: lags read "before start"
+            before = self.table[self._before_start]
+            for lag in self._lags:
+                b, t = np.nonzero(valid[:, lag:] & (frame[:, lag:] < lag))
+                for (lg, oc, tc, w, *_), nrm in zip(self._copies, norm, strict=True):
+                    if lg == lag and len(b):
+                        value = before[tc : tc + w]
+                        obs[b, t + lag, oc : oc + w] = value if nrm is None else (
+                            value * nrm[0] + nrm[1])
+        _zero_padding(obs, act, valid)
+        if self._enc.shape[1]:
+            w = self._enc.shape[1]
+            obs[..., self._enc_col : self._enc_col + w] = self._enc[robot_rows]
         return obs, act
 
     @property
@@ -442,18 +485,43 @@ class Loader:
         return -(-longest // self.window)
 
 
-def _span_copies(
-    copies: list[tuple[int, int, int]], also: tuple[int, int] | None = None
-) -> tuple[int, int, list[tuple[int, int, int]]]:
-    """The table column span ``[lo, hi)`` the copies (and ``also``: a column, width) read, and
-    the copies relative to ``lo``, neighbours continuing each other in obs and table merged."""
-    reads = [(c[1], c[2]) for c in copies] + ([also] if also else [])
-    lo = min(c for c, _ in reads)
-    hi = max(c + w for c, w in reads)
-    merged: list[list[int]] = []
-    for oc, sc, w in copies:
-        if merged and merged[-1][0] + merged[-1][2] == oc and merged[-1][1] + merged[-1][2] == sc:
-            merged[-1][2] += w
+def _merge_copies(copies: list[tuple]) -> list[tuple]:
+    """Merge copies ``(lag, obs column, table column, width, scale, shift)`` of one lag that
+    continue each other in both the observation and the table (and are both plain, or both
+    normalised from the same block) into one."""
+    merged: list[list] = []
+    for lag, oc, tc, w, scale, shift in copies:
+        last = merged[-1] if merged else None
+        if (last and last[0] == lag and last[1] + last[3] == oc and last[2] + last[3] == tc
+                and (scale is None) == (last[4] is None)):
+            last[3] += w
+            if scale is not None:
+                last[4] = np.concatenate([last[4], scale])
+                last[5] = np.concatenate([last[5], shift])
         else:
-            merged.append([oc, sc, w])
-    return lo, hi, [(oc, sc - lo, w) for oc, sc, w in merged]
+            merged.append([lag, oc, tc, w, scale, shift])
+    return [tuple(m) for m in merged]
+
+
+def _put(dst: np.ndarray, src: np.ndarray,
+         norm: tuple[np.ndarray, np.ndarray] | None) -> None:
+    """``dst = src`` or, normalising, ``dst = src * scale (+ shift where it is non-zero)``."""
+    if norm is None:
+        dst[...] = src
+        return
+    np.multiply(src, norm[0], out=dst)
+    if norm[1].any():
+        dst += norm[1]
+
+
+def _zero_padding(obs: np.ndarray, act: np.ndarray, valid: np.ndarray) -> None:
+    """Zero every padding position (a cheap tail per row when padding only ends rows)."""
+    lengths = valid.sum(axis=1)
+    T = valid.shape[1]
+    if T < 2 or bool((valid[:, :-1] >= valid[:, 1:]).all()):
+        for b in np.nonzero(lengths < T)[0].tolist():
+            obs[b, lengths[b] :] = 0.0
+            act[b, lengths[b] :] = 0.0
+    else:
+        obs[~valid] = 0.0
+        act[~valid] = 0.0

@@ -164,9 +164,9 @@ class RobotSpec(_Model):
         try:
             text = p.read_text()
             if p.suffix in (".yaml", ".yml"):
-                import yaml
+                from locodata.io import load_yaml
 
-                data = yaml.safe_load(text)
+                data = load_yaml(text)
             else:
                 data = json.loads(text)
             return cls.model_validate(data)

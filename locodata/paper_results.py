@@ -10,43 +10,41 @@ STAIR_HEIGHTS = (0.13, 0.17, 0.21, 0.25, 0.29)
 
 #: Table 2: setting -> robot -> (paper mode label, success per stair height).
 STAIR_TABLE: dict[str, dict[str, tuple[str, tuple[bool, ...]]]] = {
-    "None": {
+    "1": {
         "go1": ("ZS", (True, True, False, False, False)),
         "stoch5": ("ZS", (True, True, True, True, True)),
-    },
-    "1": {
         "b1": ("ZS", (True, True, True, True, True)),
         "b2": ("FO", (True, True, True, True, True)),
         "aliengo": ("SO", (True, True, True, False, False)),
         "stoch3": ("SO", (True, True, True, True, True)),
-        "go1": ("FO", (True, True, False, False, False)),
-        "stoch5": ("ZS", (True, True, True, False, False)),
     },
     "2": {
+        "go1": ("FO", (True, True, False, False, False)),
+        "stoch5": ("ZS", (True, True, True, False, False)),
         "b1": ("ZS", (True, True, True, True, True)),
         "b2": ("SO", (True, True, True, True, True)),
         "aliengo": ("ZS", (True, True, False, False, False)),
         "stoch3": ("FO", (True, True, True, True, False)),
-        "go1": ("FO", (True, True, False, False, False)),
-        "stoch5": ("ZS", (True, True, True, True, True)),
     },
     "3": {
+        "go1": ("FO", (True, True, False, False, False)),
+        "stoch5": ("ZS", (True, True, True, True, True)),
         "b1": ("ZS", (True, True, True, True, True)),
         "b2": ("ZS", (True, True, True, True, True)),
         "aliengo": ("SO", (True, True, True, False, False)),
         "stoch3": ("SO", (True, True, True, True, True)),
-        "go1": ("SO", (True, True, False, False, False)),
-        "stoch5": ("ZS", (True, True, False, False, False)),
     },
     "4": {
+        "go1": ("SO", (True, True, False, False, False)),
+        "stoch5": ("ZS", (True, True, False, False, False)),
         "b1": ("ZS", (True, True, False, False, False)),
         "b2": ("ZS", (True, False, False, False, False)),
         "aliengo": ("ZS", (True, True, False, False, False)),
         "stoch3": ("FO", (True, True, False, False, False)),
-        "go1": ("ZS", (True, True, True, False, False)),
-        "stoch5": ("ZS", (True, True, True, True, True)),
     },
     "5": {
+        "go1": ("ZS", (True, True, True, False, False)),
+        "stoch5": ("ZS", (True, True, True, True, True)),
         "b1": ("ZS", (True, True, True, True, True)),
         "b2": ("SO", (True, True, True, True, True)),
         "aliengo": ("SO", (True, True, True, True, False)),

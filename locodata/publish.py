@@ -38,7 +38,15 @@ from pathlib import Path
 from typing import Any
 
 from locodata.errors import LocoDataError
-from locodata.io import CARD_NAME, DATA_DIR, MANIFEST_NAME, is_local, local_path, sha256_bytes
+from locodata.io import (
+    CARD_NAME,
+    DATA_DIR,
+    MANIFEST_NAME,
+    is_local,
+    local_path,
+    sha256_bytes,
+    sha256_file,
+)
 from locodata.models import Manifest
 
 JOURNAL_NAME = ".locodata-publish.json"
@@ -273,6 +281,13 @@ def publish_files(root: Path, manifest: Manifest) -> list[PublishFile]:
         st = manifest.stats
         files.append(PublishFile(st.path, st.sha256, (root / st.path).stat().st_size,
                                  local=root / st.path))
+    for f in files[len(manifest.shards):]:  # shards were hashed by validate
+        if sha256_file(f.local) != f.sha256:
+            raise PublishError(
+                f"{root / f.path}: does not match the manifest's sha256, so it cannot be"
+                " published as is; reopen the dataset with DatasetWriter(path, mode='append')"
+                " and close it to rewrite it"
+            )
     card = render_card(manifest, pq.read_table(root / ep.path)).encode()
     files.append(PublishFile(CARD_NAME, sha256_bytes(card), len(card), data=card))
     raw = (root / MANIFEST_NAME).read_bytes()

@@ -27,7 +27,6 @@ from pydantic import ValidationError
 from locodata.errors import FormatError, SelectionError, VersionError
 from locodata.features import FRAME_COLUMNS
 from locodata.io import (
-    EPISODES_NAME,
     MANIFEST_NAME,
     STATS_NAME,
     check_relative,
@@ -39,6 +38,7 @@ from locodata.tables import (
     EPISODE_COLUMNS,
     SHARD_EPISODES_KEY,
     arrow_to_numpy,
+    arrow_type,
     episode_rows_to_table,
     primitive_numpy,
 )
@@ -69,6 +69,9 @@ def parse_manifest(data: bytes, where: str) -> Manifest:
                 f"{where}: format_version {version} is newer than this locodata supports "
                 f"({FORMAT_VERSION}); upgrade locodata (pip install -U locodata)"
             )
+    if newer_minor(version):  # a 1.y reader reads any 1.z: fields added later are ignored
+        obj = json.loads(data)
+        unknown_fields(obj, Manifest, prune=True)
     try:
         manifest = Manifest.model_validate(obj)
     except ValidationError as exc:
@@ -82,11 +85,62 @@ def parse_manifest(data: bytes, where: str) -> Manifest:
         if s.source is not None and (
             manifest.provenance is None or s.source >= len(manifest.provenance.sources)
         ):
-            raise FormatError(f"{where}: shard '{s.path}' names source {s.source}, which is not listed")
+            raise FormatError(
+                f"{where}: shard '{s.path}' names source {s.source}, which is not listed"
+            )
     check_relative(manifest.episodes_file.path, what=f"{where}: episodes_file")
     if manifest.stats is not None:
         check_relative(manifest.stats.path, what=f"{where}: stats")
     return manifest
+
+
+def newer_minor(version: Any) -> bool:
+    """True for ``MAJOR.MINOR`` of this major version with a newer minor than this locodata's."""
+    parts = version.split(".") if isinstance(version, str) else []
+    if len(parts) != 2 or not all(p.isdigit() for p in parts):
+        return False
+    mine = [int(p) for p in FORMAT_VERSION.split(".")]
+    return int(parts[0]) == mine[0] and int(parts[1]) > mine[1]
+
+
+def unknown_fields(obj: Any, model: type, *, prune: bool = False, path: str = "") -> list[str]:
+    """Dotted paths of keys in ``obj`` that ``model`` (a pydantic model) does not define,
+    following nested models, lists and dicts of models; ``prune`` deletes them in place."""
+    import typing
+
+    from pydantic import BaseModel
+
+    def models_in(annotation: Any) -> list[tuple[str, type]]:
+        origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+        if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+            return [("", annotation)]
+        if origin in (list, dict):
+            inner = args[-1] if args else None
+            return [("[]" if origin is list else "{}", m) for _, m in models_in(inner)]
+        return [m for a in args for m in models_in(a)]  # Optional / Union
+
+    if not isinstance(obj, dict):
+        return []
+    found = []
+    for key in list(obj):
+        field = model.model_fields.get(key)
+        where = f"{path}.{key}" if path else key
+        if field is None:
+            found.append(where)
+            if prune:
+                del obj[key]
+            continue
+        for kind, sub in models_in(field.annotation):
+            value = obj[key]
+            if kind == "[]" and isinstance(value, list):
+                items = [(f"{where}[{i}]", v) for i, v in enumerate(value)]
+            elif kind == "{}" and isinstance(value, dict):
+                items = [(f"{where}.{k}", v) for k, v in value.items()]
+            else:
+                items = [(where, value)] if kind == "" else []
+            for item_path, item in items:
+                found += unknown_fields(item, sub, prune=prune, path=item_path)
+    return found
 
 
 def load_manifest(path: str | os.PathLike) -> Manifest:
@@ -175,7 +229,11 @@ class Dataset:
         rows = self.episodes.select(list(EPISODE_COLUMNS)).to_pylist()
         for r in rows:
             for k in ("terrain_params", "perturbation", "extra"):
-                r[k] = json.loads(r[k]) if r[k] else {}
+                try:
+                    r[k] = json.loads(r[k]) if r[k] else {}
+                except (ValueError, RecursionError):
+                    raise FormatError(f"{self.root}/{self.manifest.episodes_file.path}: episode"
+                                      f" {r['episode_index']}: '{k}' is not valid JSON") from None
         return rows
 
     @cached_property
@@ -200,9 +258,14 @@ class Dataset:
             warnings.warn(f"{self.root}/{path}: stale, computed over {info.frames} of"
                           f" {self.manifest.counts.frames} frames", RuntimeWarning, stacklevel=2)
         try:
-            return json.loads(data)
-        except ValueError as exc:
-            raise FormatError(f"{self.root}/{path}: not valid JSON ({exc})") from None
+            stats = json.loads(data)
+        except (ValueError, RecursionError) as exc:
+            first = " ".join(str(exc).split())[:200]
+            raise FormatError(f"{self.root}/{path}: not valid JSON ({first})") from None
+        if not isinstance(stats, dict) or not isinstance(stats.get("global", {}), dict):
+            raise FormatError(f"{self.root}/{path}: not a stats document (an object with"
+                              " 'global' feature entries)")
+        return stats
 
     # --------------------------------------------------------------------------- selection
     def select(
@@ -274,7 +337,7 @@ class Dataset:
             cache.move_to_end(shard)
         else:
             info = self.manifest.shards[shard]
-            cache[shard] = self._checked_rows(self._shard_locator.read(shard, info), info)
+            cache[shard] = self._checked_rows(self._shard_locator.read(shard, info), info, None)
             while len(cache) > SHARD_CACHE_SIZE:
                 cache.popitem(last=False)
         table = cache[shard]
@@ -291,15 +354,30 @@ class Dataset:
             table = read_columns(shard, info, list(columns))
         else:
             table = self._shard_locator.read(shard, info).select(list(columns))
-        return self._checked_rows(table, info)
+        return self._checked_rows(table, info, columns)
 
-    @staticmethod
-    def _checked_rows(table: pa.Table, info: Any) -> pa.Table:
+    def _checked_rows(self, table: pa.Table, info: Any, columns: Sequence[str] | None) -> pa.Table:
+        """Refuse a shard whose row count, columns or column types differ from the manifest
+        (``columns``: the ones that must be there; None = every frame column and feature)."""
         if len(table) != info.rows:
             raise FormatError(f"{info.path}: {len(table)} rows, the manifest says {info.rows}")
+        specs = {**FRAME_COLUMNS, **self.features}
+        for name in specs if columns is None else columns:
+            if name not in specs:
+                continue
+            if name not in table.column_names:
+                raise FormatError(f"{info.path}: column '{name}' is missing")
+            column, want = table[name], arrow_type(specs[name])
+            if column.type != want:
+                raise FormatError(f"{info.path}: column '{name}' has type {column.type},"
+                                  f" the manifest says {want}")
+            if column.null_count:
+                raise FormatError(f"{info.path}: column '{name}' has null values")
         return table
 
-    def episode(self, episode_index: int, features: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+    def episode(
+        self, episode_index: int, features: Sequence[str] | None = None
+    ) -> dict[str, np.ndarray]:
         """All frames of one episode as numpy arrays (``[L, width]`` or ``[L]``)."""
         row = self._row(episode_index)
         shard = int(self.episodes["shard"][row].as_py())
@@ -314,9 +392,10 @@ class Dataset:
                 raise SelectionError(f"{self.uri}: no feature '{n}' (have: {list(self.features)})")
             out[n] = arrow_to_numpy(table[n], specs[n])
         if len(out.get("episode_index", [episode_index])) and "episode_index" in out:
-            if out["episode_index"][0] != self.episode_indices[row] and self.manifest.shards[shard].source is None:
+            info = self.manifest.shards[shard]
+            if out["episode_index"][0] != self.episode_indices[row] and info.source is None:
                 raise FormatError(
-                    f"{self.manifest.shards[shard].path}: rows at offset {offset} belong to episode "
+                    f"{info.path}: rows at offset {offset} belong to episode "
                     f"{out['episode_index'][0]}, the episodes table says {episode_index}"
                 )
         return out
@@ -411,7 +490,7 @@ def _copy_runs(
     bounds = np.zeros(len(chunks) + 1, np.int64)
     np.cumsum([len(c) for c in chunks], out=bounds[1:])
     views: dict[int, np.ndarray] = {}
-    for s, d, n in zip(src.tolist(), dst.tolist(), length.tolist()):
+    for s, d, n in zip(src.tolist(), dst.tolist(), length.tolist(), strict=False):
         k = int(np.searchsorted(bounds, s, side="right")) - 1
         while n > 0:
             if k not in views:
@@ -448,7 +527,8 @@ class _DirectShardLocator:
         fs, path = self.path(info)
         try:  # ParquetFile, not read_table: that would load pyarrow.dataset (~50 MB resident)
             if _is_local_fs(fs):
-                return pq.ParquetFile(path, memory_map=True).read(columns=columns, use_threads=False)
+                parquet = pq.ParquetFile(path, memory_map=True)
+                return parquet.read(columns=columns, use_threads=False)
             with fs.open(path, "rb") as f:
                 return pq.ParquetFile(f).read(columns=columns, use_threads=False)
         except FileNotFoundError:
@@ -515,21 +595,42 @@ def open_dataset(
     except OSError as exc:
         raise FormatError(f"{manifest_path}: cannot read ({exc.strerror or exc})") from None
     manifest = parse_manifest(raw, manifest_path)
-    ep_path = f"{root}/{manifest.episodes_file.path}"
-    try:
-        episodes = read_episodes_table(fs, ep_path, manifest, verify_sha256=True)
-    except FormatError as exc:
-        try:
-            episodes = episodes_from_shards(fs, root, manifest)
-        except FormatError:
-            raise exc from None
-        warnings.warn(f"{exc} — using the episode records embedded in the shards instead (an"
-                      " interrupted commit; DatasetWriter(path, mode='append') repairs the file)",
-                      RuntimeWarning, stacklevel=2)
+    episodes, problem = load_episodes(fs, root, manifest)
+    if problem is not None:
+        warnings.warn(f"{root}/{manifest.episodes_file.path}: {problem}; using the episode records"
+                      " embedded in the shards instead (DatasetWriter(path, mode='append')"
+                      " repairs the file)", RuntimeWarning, stacklevel=2)
     return Dataset(text, fs, root, manifest, episodes)
 
 
-def episodes_from_shards(fs: Any, root: str, manifest: Manifest) -> pa.Table:
+def load_episodes(
+    fs: Any, root: str, manifest: Manifest, *, strict: bool = True
+) -> tuple[pa.Table, str | None]:
+    """The committed episodes table and, when ``episodes.parquet`` is missing or does not match
+    the manifest's sha256 (a writer interrupted mid-commit), why it was rebuilt from the shards.
+
+    Raises:
+        FormatError: the file matches but is inconsistent, or it does not match and cannot be
+            recovered.
+    """
+    path = f"{root}/{manifest.episodes_file.path}"
+    try:
+        with fs.open(path, "rb") as f:
+            matches = sha256_bytes(f.read()) == manifest.episodes_file.sha256
+        problem = "sha256 does not match the manifest (modified, or an interrupted commit)"
+    except FileNotFoundError:
+        matches, problem = False, "episodes table is missing"
+    if matches:
+        return read_episodes_table(fs, path, manifest, strict=strict), None
+    try:
+        return episodes_from_shards(fs, root, manifest, strict=strict), problem
+    except FormatError:
+        raise FormatError(f"{path}: {problem}") from None
+
+
+def episodes_from_shards(
+    fs: Any, root: str, manifest: Manifest, *, strict: bool = True
+) -> pa.Table:
     """Rebuild the episodes table from the records every local shard embeds in its metadata.
 
     This is how a dataset interrupted between writing ``episodes.parquet`` and the manifest is
@@ -550,37 +651,74 @@ def episodes_from_shards(fs: Any, root: str, manifest: Manifest) -> pa.Table:
             with fs.open(path, "rb") as f:
                 metadata = pq.read_schema(f).metadata or {}
             records = json.loads(metadata[SHARD_EPISODES_KEY])
+            if not isinstance(records, list) or not all(isinstance(r, dict) for r in records):
+                raise ValueError("not a list of records")
         except FileNotFoundError:
             raise FormatError(f"{path}: shard listed in the manifest is missing") from None
-        except (KeyError, ValueError, OSError, pa.ArrowInvalid):
+        except (KeyError, ValueError, RecursionError, OSError, pa.ArrowInvalid):
             raise FormatError(f"{path}: no readable embedded episode records") from None
         for r in records:
             r["shard"] = i  # compaction renumbers shards without rewriting kept ones
         rows.extend(records)
-    rows.sort(key=lambda r: r.get("episode_index", -1))
     try:
+        rows.sort(key=lambda r: r.get("episode_index", -1))
         table = episode_rows_to_table(rows)
-    except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError, ValueError, KeyError) as exc:
-        raise FormatError(f"{where}: embedded episode records are malformed ({exc})") from None
+    except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError, ValueError, KeyError,
+            OverflowError) as exc:
+        first = " ".join(str(exc).split())[:200]
+        raise FormatError(f"{where}: embedded episode records are malformed ({first})") from None
     lengths = primitive_numpy(table["length"])
     covered = np.bincount(primitive_numpy(table["shard"]), weights=lengths,
                           minlength=len(manifest.shards)) if len(table) else np.zeros(0)
     if (
         len(table) != manifest.counts.episodes
         or int(lengths.sum()) != manifest.counts.frames
-        or any(int(c) != s.rows for c, s in zip(covered, manifest.shards))
+        or any(int(c) != s.rows for c, s in zip(covered, manifest.shards, strict=False))
     ):
-        raise FormatError(f"{where}: the shards' embedded episode records do not match the manifest")
+        raise FormatError(
+            f"{where}: the shards' embedded episode records do not match the manifest"
+        )
+    offsets = primitive_numpy(table["row_offset"])
+    rows_of = np.array([s.rows for s in manifest.shards], np.int64)[primitive_numpy(table["shard"])]
+    if len(table) and (lengths.min() <= 0 or offsets.min() < 0
+                       or np.any(lengths > rows_of - offsets)):
+        raise FormatError(f"{where}: the shards' embedded episode records place episodes outside"
+                          " their shards")
+    if strict:
+        _check_episode_placement(where, table, manifest, primitive_numpy(table["shard"]),
+                                 offsets, lengths)
     return table
 
 
+def _check_episode_placement(path: str, table: pa.Table, manifest: Manifest, shards: np.ndarray,
+                             offsets: np.ndarray, lengths: np.ndarray) -> None:
+    """Unique episode indices, defined robots, and no two episodes sharing a shard row."""
+    index = primitive_numpy(table["episode_index"])
+    if len(np.unique(index)) != len(index):
+        raise FormatError(f"{path}: episode_index values are not unique")
+    unknown = sorted(set(table["robot_id"].unique().to_pylist()) - set(manifest.robots))
+    if unknown:
+        raise FormatError(f"{path}: episodes name robot(s) {unknown} that the manifest does not"
+                          " define")
+    local = np.array([s.source is None for s in manifest.shards], bool)[shards]
+    order = np.lexsort((offsets[local], shards[local]))
+    s, o, n = shards[local][order], offsets[local][order], lengths[local][order]
+    overlap = (s[1:] == s[:-1]) & (o[1:] < o[:-1] + n[:-1])
+    if np.any(overlap):
+        raise FormatError(f"{path}: episodes share rows of shard"
+                          f" '{manifest.shards[int(s[1:][overlap][0])].path}'")
+
+
 def read_episodes_table(
-    fs: Any, path: str, manifest: Manifest, *, verify_sha256: bool = False
+    fs: Any, path: str, manifest: Manifest, *, verify_sha256: bool = False, strict: bool = True
 ) -> pa.Table:
     """Read and sanity-check the episodes table against the manifest.
 
     Args:
         verify_sha256: also compare the file's sha256 with ``manifest.episodes_file``.
+        strict: also refuse what would make a reader return wrong frames (duplicate episode
+            indices, episodes sharing rows, undefined robots); the validator reads with
+            ``strict=False`` and reports those per episode instead.
     """
     try:
         with fs.open(path, "rb") as f:
@@ -608,9 +746,12 @@ def read_episodes_table(
     for col, typ in EPISODE_COLUMNS.items():
         if table[col].type != typ:
             try:
-                table = table.set_column(table.schema.get_field_index(col), col, table[col].cast(typ))
+                cast = table[col].cast(typ)
+                table = table.set_column(table.schema.get_field_index(col), col, cast)
             except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
-                raise FormatError(f"{path}: column '{col}' has type {table[col].type}, expected {typ}") from None
+                raise FormatError(
+                    f"{path}: column '{col}' has type {table[col].type}, expected {typ}"
+                ) from None
     shards = primitive_numpy(table["shard"])
     if len(shards) and (shards.min() < 0 or shards.max() >= len(manifest.shards)):
         raise FormatError(f"{path}: an episode points at a shard the manifest does not list")
@@ -619,7 +760,10 @@ def read_episodes_table(
     if len(lengths) and (lengths.min() <= 0 or offsets.min() < 0):
         raise FormatError(f"{path}: episode lengths must be positive and row offsets non-negative")
     rows = np.array([s.rows for s in manifest.shards], np.int64)
-    if len(lengths) and np.any(offsets + lengths > rows[shards]):
-        bad = int(table["episode_index"][int(np.argmax(offsets + lengths > rows[shards]))].as_py())
+    past_end = lengths > rows[shards] - offsets  # not offsets + lengths: that can overflow
+    if len(lengths) and np.any(past_end):
+        bad = int(table["episode_index"][int(np.argmax(past_end))].as_py())
         raise FormatError(f"{path}: episode {bad} extends past the end of its shard")
+    if strict:
+        _check_episode_placement(path, table, manifest, shards, offsets, lengths)
     return table

@@ -113,15 +113,16 @@ def load_setting_file(path: str | os.PathLike) -> SettingSpec:
     p = Path(path)
     try:
         text = p.read_text()
-    except OSError as exc:
-        raise SelectionError(f"{p}: cannot read the setting spec ({exc.strerror})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        why = getattr(exc, "strerror", None) or "not UTF-8 text"
+        raise SelectionError(f"{p}: cannot read the setting spec ({why})") from None
     try:
         if p.suffix.lower() == ".json":
             data = json.loads(text)
         else:
-            import yaml
+            from locodata.io import load_yaml
 
-            data = yaml.safe_load(text)
+            data = load_yaml(text)
     except Exception as exc:  # noqa: BLE001 - parser errors become one line
         raise SelectionError(f"{p}: not valid {p.suffix.lstrip('.') or 'YAML'}: "
                              f"{' '.join(str(exc).split())}") from None

@@ -75,7 +75,9 @@ def compute_stats(ds: Dataset) -> dict[str, Any]:
     glob = {n: _Acc(widths[n], total) for n in float_feats}
     per = {r: {n: _Acc(widths[n], per_robot_frames[r]) for n in float_feats} for r in robots}
     derived_names = ["joint_pos_rel"] if "joint_pos" in float_feats else []
-    glob_derived = {"joint_pos_rel": _Acc(widths.get("joint_pos", 12), total)} if derived_names else {}
+    glob_derived = (
+        {"joint_pos_rel": _Acc(widths.get("joint_pos", 12), total)} if derived_names else {}
+    )
     enc_acc = _Acc(6, total)
     shards = ds.episodes["shard"].to_numpy()
     offsets = ds.episodes["row_offset"].to_numpy()
@@ -107,6 +109,13 @@ def compute_stats(ds: Dataset) -> dict[str, Any]:
     }
 
 
+def _section(stats: Mapping[str, Any], name: str) -> Mapping[str, Any]:
+    section = stats.get(name, {}) if isinstance(stats, Mapping) else None
+    if not isinstance(section, Mapping):
+        raise SelectionError(f"stats: '{name}' is not an object (a damaged stats.json?)")
+    return section
+
+
 def layout_normalization(
     layout: str | Layout, stats: Mapping[str, Any]
 ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -118,14 +127,25 @@ def layout_normalization(
     out = {}
     for t in layout.terms:
         if t.feature == ROBOT_ENCODING:
-            entry = stats.get("derived", {}).get(ROBOT_ENCODING)
+            entry = _section(stats, "derived").get(ROBOT_ENCODING)
         elif t.relative_to_default:
-            entry = stats.get("derived", {}).get(f"{t.feature}_rel")
+            entry = _section(stats, "derived").get(f"{t.feature}_rel")
         else:
-            entry = stats.get("global", {}).get(t.feature)
+            entry = _section(stats, "global").get(t.feature)
+        if entry is not None and not isinstance(entry, Mapping):
+            raise SelectionError(f"stats: the entry for layout term '{t.label}' is not an object")
         if entry is None:
             raise SelectionError(f"stats have no entry for layout term '{t.label}'")
-        mean = np.asarray(entry["mean"], np.float32)
-        std = np.maximum(np.asarray(entry["std"], np.float32), STD_FLOOR)
+        try:
+            mean = np.asarray(entry["mean"], np.float32)
+            std = np.maximum(np.asarray(entry["std"], np.float32), STD_FLOOR)
+        except (KeyError, TypeError, ValueError):
+            raise SelectionError(f"stats: the entry for layout term '{t.label}' has no numeric"
+                                 " mean/std (a damaged stats.json?)") from None
+        if mean.ndim > 1 or mean.shape != std.shape or not (
+            np.all(np.isfinite(mean)) and np.all(np.isfinite(std))
+        ):
+            raise SelectionError(f"stats: the entry for layout term '{t.label}' has malformed"
+                                 " mean/std (a damaged stats.json?)")
         out[t.label] = (mean, std)
     return out

@@ -37,7 +37,9 @@ EPISODE_COLUMNS: dict[str, pa.DataType] = {
     "perturbation": pa.string(),
     "extra": pa.string(),
 }
-EPISODE_SCHEMA = pa.schema([pa.field(k, v, nullable=(k == "seed")) for k, v in EPISODE_COLUMNS.items()])
+EPISODE_SCHEMA = pa.schema(
+    [pa.field(k, v, nullable=(k == "seed")) for k, v in EPISODE_COLUMNS.items()]
+)
 SHARD_EPISODES_KEY = b"locodata.episodes"
 
 

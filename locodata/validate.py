@@ -20,14 +20,16 @@ import pyarrow.parquet as pq
 from locodata.errors import LocoDataError
 from locodata.features import FRAME_COLUMNS, REQUIRED_FEATURES
 from locodata.io import DATA_DIR, MANIFEST_NAME, check_relative, sha256_bytes, split_uri
-from locodata.models import Manifest
+from locodata.models import FORMAT_VERSION, Manifest
 from locodata.reader import (
-    episodes_from_shards,
+    load_episodes,
+    newer_minor,
     parse_manifest,
     read_episodes_table,
     resolve_source,
+    unknown_fields,
 )
-from locodata.tables import EPISODE_COLUMNS, arrow_to_numpy, arrow_type
+from locodata.tables import arrow_to_numpy, arrow_type
 
 TIMESTAMP_TOL = 1e-6
 MAX_REPORTED_PER_RULE = 20
@@ -61,6 +63,7 @@ class _Report:
         self._counts: dict[tuple[str, str], int] = {}
 
     def add(self, severity: str, file: str, message: str, **kw: Any) -> None:
+        message = " ".join(str(message).split())  # one line, whatever a library said
         key = (file, message.split(":")[0])
         self._counts[key] = self._counts.get(key, 0) + 1
         if self._counts[key] <= MAX_REPORTED_PER_RULE:
@@ -102,6 +105,7 @@ def validate(uri: str | os.PathLike, *, deep: bool = False) -> list[Problem]:
         manifest = parse_manifest(raw, MANIFEST_NAME)
     except LocoDataError as exc:
         return [Problem("error", MANIFEST_NAME, str(exc).split(": ", 1)[-1])]
+    _check_newer_minor(rep, raw)
     try:
         _check_all(rep, fs, root, manifest, deep)
     except Exception as exc:  # noqa: BLE001 - a validator never crashes on bad data
@@ -120,6 +124,16 @@ def _check_all(rep: _Report, fs: Any, root: str, manifest: Manifest, deep: bool)
         _check_shard(rep, fs, root, manifest, episodes, i, sources)
     _check_stats(rep, fs, root, manifest, deep)
     _check_unlisted_files(rep, fs, root, manifest)
+
+
+def _check_newer_minor(rep: _Report, raw: bytes) -> None:
+    obj = json.loads(raw)
+    version = obj.get("format_version")
+    if newer_minor(version):
+        ignored = unknown_fields(obj, Manifest)
+        rep.warn(MANIFEST_NAME, f"format_version {version} is newer than this locodata"
+                 f" ({FORMAT_VERSION}); fields it does not know are ignored"
+                 + (f": {', '.join(ignored)}" if ignored else ""))
 
 
 def _check_manifest(rep: _Report, manifest: Manifest) -> None:
@@ -149,23 +163,17 @@ def _episodes_table(rep: _Report, fs: Any, root: str, manifest: Manifest) -> pa.
     commit (a warning), else read from disk even if it does not match (an error)."""
     ep_path = manifest.episodes_file.path
     try:
-        return read_episodes_table(fs, f"{root}/{ep_path}", manifest, verify_sha256=True)
+        table, problem = load_episodes(fs, root, manifest, strict=False)
     except LocoDataError as exc:
-        problem = str(exc).split(": ", 1)[-1]
-    if not manifest.is_view:
-        try:
-            table = episodes_from_shards(fs, root, manifest)
+        rep.error(ep_path, str(exc).split(": ", 1)[-1])
+        try:  # a mismatching file may still be checked against the shards
+            return read_episodes_table(fs, f"{root}/{ep_path}", manifest, strict=False)
         except LocoDataError:
-            table = None
-        if table is not None:
-            rep.warn(ep_path, f"{problem}; recovered the committed episodes from the records in"
-                     " the shards (reopening with DatasetWriter(path, mode='append') rewrites it)")
-            return table
-    rep.error(ep_path, problem)
-    try:
-        return read_episodes_table(fs, f"{root}/{ep_path}", manifest)
-    except LocoDataError:
-        return None
+            return None
+    if problem is not None:
+        rep.warn(ep_path, f"{problem}; recovered the committed episodes from the records in"
+                 " the shards (reopening with DatasetWriter(path, mode='append') rewrites it)")
+    return table
 
 
 def _check_unlisted_files(rep: _Report, fs: Any, root: str, manifest: Manifest) -> None:
@@ -191,12 +199,13 @@ def _check_episodes(rep: _Report, manifest: Manifest, episodes: pa.Table) -> Non
         rep.error(f, "episodes are not sorted by episode_index")
     lengths = episodes["length"].to_numpy()
     if int(lengths.sum()) != manifest.counts.frames:
-        rep.error(f, f"lengths sum to {int(lengths.sum())} frames, the manifest says {manifest.counts.frames}")
-    for i, rid in zip(idx, episodes["robot_id"].to_pylist()):
+        rep.error(f, f"lengths sum to {int(lengths.sum())} frames, the manifest says"
+                  f" {manifest.counts.frames}")
+    for i, rid in zip(idx, episodes["robot_id"].to_pylist(), strict=False):
         if rid not in manifest.robots:
             rep.error(f, f"robot '{rid}' is not defined in the manifest", episode=int(i))
     for col in ("terrain_params", "perturbation", "extra"):
-        for i, v in zip(idx, episodes[col].to_pylist()):
+        for i, v in zip(idx, episodes[col].to_pylist(), strict=False):
             try:
                 if not isinstance(json.loads(v or "{}"), dict):
                     raise ValueError
@@ -278,8 +287,11 @@ def _check_shard(
         if col not in table.column_names:
             rep.error(name, "missing column", column=col)
             continue
+        if table[col].null_count:
+            rep.error(name, "null values", column=col)
         if table[col].type != arrow_type(spec):
-            rep.error(name, f"type {table[col].type}, expected {arrow_type(spec)} (shape {spec.shape})",
+            rep.error(name,
+                      f"type {table[col].type}, expected {arrow_type(spec)} (shape {spec.shape})",
                       column=col)
     if any(p.file == name and p.severity == "error" for p in rep.problems):
         return
@@ -289,11 +301,12 @@ def _check_shard(
             bad = ~np.isfinite(cols[c])
             if bad.any():
                 row = int(np.argwhere(bad)[0][0])
-                rep.error(name, f"non-finite value at row {row} (episode {int(cols['episode_index'][row])})",
+                episode = int(cols["episode_index"][row])
+                rep.error(name, f"non-finite value at row {row} (episode {episode})",
                           column=c)
     sel = episodes.filter(pa.compute.equal(episodes["shard"], i))
     for ep, off, L in zip(sel["episode_index"].to_pylist(), sel["row_offset"].to_pylist(),
-                          sel["length"].to_pylist()):
+                          sel["length"].to_pylist(), strict=False):
         sl = slice(off, off + L)
         eidx = cols["episode_index"][sl]
         if len(eidx) != L:
@@ -303,7 +316,8 @@ def _check_shard(
             rep.error(name, f"rows {off}..{off + L - 1} are not contiguous rows of this episode",
                       episode=ep, column="episode_index")
         elif info.source is not None and np.any(eidx != eidx[0]):
-            rep.error(name, "view rows mix several source episodes", episode=ep, column="episode_index")
+            rep.error(name, "view rows mix several source episodes", episode=ep,
+                      column="episode_index")
         fidx = cols["frame_index"][sl]
         if np.any(fidx != np.arange(L)):
             rep.error(name, f"frame_index is not 0..{L - 1}", episode=ep, column="frame_index")
@@ -319,7 +333,8 @@ def _check_shard(
 def _check_stats(rep: _Report, fs: Any, root: str, manifest: Manifest, deep: bool) -> None:
     if manifest.stats is None:
         if manifest.counts.episodes:
-            rep.warn("stats.json", "no stats recorded (reopen and close the writer to compute them)")
+            rep.warn("stats.json",
+                     "no stats recorded (reopen and close the writer to compute them)")
         return
     path = manifest.stats.path
     try:
@@ -335,23 +350,72 @@ def _check_stats(rep: _Report, fs: Any, root: str, manifest: Manifest, deep: boo
                  f" {manifest.counts.frames} (an interrupted writer; append/close to refresh)")
     try:
         stats = json.loads(data)
-    except ValueError:
+    except (ValueError, RecursionError):
         rep.error(path, "not valid JSON")
         return
+    glob = stats.get("global") if isinstance(stats, dict) else None
+    if not isinstance(glob, dict):
+        rep.error(path, "not a stats document (an object with a 'global' object)")
+        return
     for feat, spec in manifest.features.items():
-        entry = stats.get("global", {}).get(feat) if isinstance(stats, dict) else None
-        if spec.dtype.startswith("float") and manifest.counts.frames and entry is None:
+        if spec.dtype.startswith("float") and manifest.counts.frames and glob.get(feat) is None:
             rep.error(path, "no global entry", column=feat)
     if deep and manifest.counts.frames:
-        from locodata.reader import open_dataset
-        from locodata.stats import compute_stats
+        _rederive_stats(rep, root, path, stats)
 
+
+STATS_KEYS = ("count", "mean", "std", "min", "max", "q01", "q99")
+STATS_RTOL, STATS_ATOL = 1e-4, 1e-5
+
+
+def _rederive_stats(rep: _Report, root: str, path: str, stored: dict[str, Any]) -> None:
+    """Recompute stats.json from the frames and report every entry that differs."""
+    from locodata.reader import open_dataset
+    from locodata.stats import compute_stats
+
+    if any(p.severity == "error" and p.file != path for p in rep.problems):
+        rep.warn(path, "not re-derived: the dataset has errors (see above)")
+        return
+    try:
         fresh = compute_stats(open_dataset(root))
-        for feat, entry in fresh["global"].items():
-            old = stats.get("global", {}).get(feat)
-            if old is None:
+    except LocoDataError as exc:
+        rep.error(path, f"cannot re-derive the stats: {exc}")
+        return
+    for key in ("frames", "episodes"):
+        if stored.get(key) != fresh[key]:
+            rep.error(path, f"stored '{key}' is {stored.get(key)!r}, the data has {fresh[key]}")
+    for section in ("global", "per_robot", "derived"):
+        have = stored.get(section)
+        if not isinstance(have, dict):
+            rep.error(path, f"'{section}' is missing or not an object")
+            continue
+        groups = fresh[section].items() if section == "per_robot" else [(None, fresh[section])]
+        for robot, entries in groups:
+            old_group = have.get(robot) if robot is not None else have
+            where = f"{section}.{robot}" if robot is not None else section
+            if not isinstance(old_group, dict):
+                rep.error(path, f"'{where}' is missing or not an object")
                 continue
-            for key in ("mean", "std", "min", "max"):
-                a, b = np.asarray(old[key]), np.asarray(entry[key])
-                if a.shape != b.shape or not np.allclose(a, b, rtol=1e-4, atol=1e-5):
-                    rep.error(path, f"stored {key} differs from the data (re-derived)", column=feat)
+            for extra in sorted(set(old_group) - set(entries)):
+                rep.error(path, f"'{where}.{extra}' has no matching data", column=str(extra))
+            for feat, entry in entries.items():
+                for key in _stats_differences(old_group.get(feat), entry):
+                    rep.error(path, f"{where}: stored {key} differs from the data (re-derived)",
+                              column=feat)
+
+
+def _stats_differences(old: Any, new: dict[str, Any]) -> list[str]:
+    """The keys of one stats entry that are missing or differ from the recomputed one."""
+    if not isinstance(old, dict):
+        return ["entry (missing or not an object)"]
+    bad = []
+    for key in STATS_KEYS:
+        try:
+            a = np.asarray(old[key], np.float64)
+            b = np.asarray(new[key], np.float64)
+            same = a.shape == b.shape and np.allclose(a, b, rtol=STATS_RTOL, atol=STATS_ATOL)
+        except (KeyError, TypeError, ValueError):
+            same = False
+        if not same:
+            bad.append(key)
+    return bad

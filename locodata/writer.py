@@ -36,7 +36,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from locodata import __version__
-from locodata.errors import FormatError, RobotError, WriterError
+from locodata.errors import RobotError, WriterError
 from locodata.features import FRAME_COLUMNS, feature_table
 from locodata.io import (
     CARD_NAME,
@@ -401,7 +401,8 @@ class DatasetWriter:
     def _write_shard(
         self, group: list[_Episode], first_ep: int, number: int, shard_idx: int
     ) -> tuple[list[dict[str, Any]], ShardInfo]:
-        arrays: dict[str, list[np.ndarray]] = {k: [] for k in list(FRAME_COLUMNS) + list(self.features)}
+        names = list(FRAME_COLUMNS) + list(self.features)
+        arrays: dict[str, list[np.ndarray]] = {k: [] for k in names}
         rows = []
         offset = 0
         for i, ep in enumerate(group):
@@ -564,7 +565,8 @@ def _write_tables(
         robots=dict(robots),
         counts=Counts(episodes=len(episodes), frames=frames),
         episodes_file=FileInfo(
-            path=EPISODES_NAME, rows=len(episodes), bytes=len(ep_bytes), sha256=sha256_bytes(ep_bytes)
+            path=EPISODES_NAME, rows=len(episodes), bytes=len(ep_bytes),
+            sha256=sha256_bytes(ep_bytes),
         ),
         shards=list(shards),
         stats=stats if stats is not None else (previous.stats if previous else None),
@@ -585,7 +587,8 @@ def _fps_of(previous: Manifest | None, meta: Mapping[str, Any]) -> float:
 
 def write_manifest(root: Path, manifest: Manifest) -> bytes:
     """Write ``locodata.json`` atomically (the last file of every commit)."""
-    return atomic_write_json(root / MANIFEST_NAME, manifest.model_dump(mode="json", exclude_none=False))
+    obj = manifest.model_dump(mode="json", exclude_none=False)
+    return atomic_write_json(root / MANIFEST_NAME, obj)
 
 
 def repair(root: Path) -> Manifest:
@@ -655,7 +658,7 @@ def compact(root: Path, shard_size_bytes: int) -> Manifest:
         tables = [pq.read_table(root / manifest.shards[i].path) for i in group]
         meta_rows: list[dict[str, Any]] = []
         offset = 0
-        for i, t in zip(group, tables):
+        for i, t in zip(group, tables, strict=False):
             for row_i in by_shard.get(i, []):
                 shard_col[row_i] = len(new_shards)
                 offset_col[row_i] = offset_col[row_i] + offset
@@ -674,11 +677,13 @@ def compact(root: Path, shard_size_bytes: int) -> Manifest:
         next_number += 1
         data = _parquet_bytes(merged)
         atomic_write_bytes(root / rel, data)
-        new_shards.append(ShardInfo(path=rel, rows=len(merged), bytes=len(data), sha256=sha256_bytes(data)))
+        new_shards.append(ShardInfo(path=rel, rows=len(merged), bytes=len(data),
+                                    sha256=sha256_bytes(data)))
     episodes = episodes.set_column(
         episodes.schema.get_field_index("shard"), "shard", pa.array(shard_col, pa.int32())
     ).set_column(
-        episodes.schema.get_field_index("row_offset"), "row_offset", pa.array(offset_col, pa.int64())
+        episodes.schema.get_field_index("row_offset"), "row_offset",
+        pa.array(offset_col, pa.int64()),
     )
     new_manifest = _write_tables(
         root, manifest, episodes, new_shards, robots=manifest.robots,
@@ -716,7 +721,8 @@ def finalize(root: Path) -> Manifest:
         write_manifest(root, ds.manifest.model_copy(update={"stats": None}))
     data = atomic_write_json(root / STATS_NAME, stats)
     manifest = ds.manifest.model_copy(
-        update={"stats": StatsInfo(path=STATS_NAME, sha256=sha256_bytes(data), frames=ds.num_frames)}
+        update={"stats": StatsInfo(path=STATS_NAME, sha256=sha256_bytes(data),
+                                   frames=ds.num_frames)}
     )
     write_manifest(root, manifest)
     atomic_write_bytes(root / CARD_NAME, render_card(manifest, ds.episodes).encode())

@@ -72,7 +72,7 @@ def run_convert(
             info = _lerobot_info(path)
             return {"to": to, "out": str(path), **info}
         profile = "ros2" if to == "mcap-ros2" else "json"
-        files = converter_module("mcap").to_mcap(src, dest, profile=profile)
+        files = converter_module("mcap").to_mcap(src, dest, profile=profile, overwrite=overwrite)
         return {"to": to, "out": str(dest), "files": [str(f) for f in files]}
     if source_format not in SOURCES:
         raise ConvertUsageError(f"--from {source_format!r}: choose one of {', '.join(SOURCES)}")
@@ -81,7 +81,9 @@ def run_convert(
             src, dest, mapping=mapping, overwrite=overwrite
         )
     else:
-        ds = converter_module("mcap").from_mcap(src, dest, mapping=mapping, fps=fps)
+        ds = converter_module("mcap").from_mcap(
+            src, dest, mapping=mapping, fps=fps, overwrite=overwrite
+        )
     return {
         "from": source_format,
         "out": str(dest),

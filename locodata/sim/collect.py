@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
+import sys
 import threading
 import time
 import zlib
@@ -30,8 +31,9 @@ from typing import Any
 import numpy as np
 
 from locodata.errors import LocoDataError
-from locodata.features import OPTIONAL_FEATURES, PRIVILEGED_FEATURE_NAMES, REQUIRED_FEATURES
+from locodata.features import PRIVILEGED_FEATURE_NAMES
 from locodata.models import Provenance, RobotSpec
+from locodata.sim.kernels import FRAME_SLICES, FRAME_WIDTH
 from locodata.sim.terrains import check_feasible, make_terrain
 from locodata.terrain import TerrainSpec, parse_terrains
 
@@ -224,28 +226,25 @@ class EpisodeRunner:
         obs, info = env.reset(seed=task.seed, options={"command": command})
         expert.reset(env.robot, env.terrain, seed=task.seed)
         n = env.max_steps
-        buffers = {name: np.empty((n, spec.width), np.float32)
-                   for name, spec in {**REQUIRED_FEATURES, **{k: OPTIONAL_FEATURES[k]
-                                                             for k in RECORDED_FEATURES}}.items()}
-        obs_bufs = [(buffers[k], k) for k in OBS_FEATURES]
-        priv_bufs = [(buffers[k], k) for k in PRIVILEGED_FEATURE_NAMES]
-        action_buf, applied_buf = buffers["action"], buffers["action_applied"]
+        frames = np.empty((n, FRAME_WIDTH), np.float32)
+        actions = np.empty((n, 12), np.float32)
+        applied = np.empty((n, 12), np.float32)
         priv = info["privileged"]
         t = 0
         while True:
             action = expert.act(obs, priv)
-            for buf, key in obs_bufs:
-                buf[t] = obs[key]
-            for buf, key in priv_bufs:
-                buf[t] = priv[key]
-            action_buf[t] = action
+            frames[t] = env.last_frame
+            actions[t] = action
             obs, _, terminated, truncated, info = env.step(action)
-            applied_buf[t] = info["action_applied"]
+            applied[t] = info["action_applied"]
             priv = info["privileged"]
             t += 1
             if terminated or truncated:
                 break
-        arrays = {k: v[:t] for k, v in buffers.items()}
+        arrays = {k: frames[:t, FRAME_SLICES[k]]
+                  for k in (*OBS_FEATURES, *PRIVILEGED_FEATURE_NAMES)}
+        arrays["action"] = actions[:t]
+        arrays["action_applied"] = applied[:t]
         return EpisodeResult(
             task=task, robot_id=env.robot.id, terrain=task.terrain, expert=expert.name,
             command=command, arrays=arrays, success=bool(env.success),
@@ -287,7 +286,8 @@ def _results(config: CollectConfig, tasks: list[EpisodeTask],
         return
     import multiprocessing as mp
 
-    ctx = mp.get_context("spawn")
+    # fork on Linux (no re-import of __main__, works from notebooks and stdin); spawn elsewhere.
+    ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
     pool = ctx.Pool(min(workers, len(tasks)), initializer=_worker_init,
                     initargs=(config, os.getpid()))
     try:

@@ -5,8 +5,9 @@ Control runs at 50 Hz: each :meth:`LocoEnv.step` holds the joint target for 4 ph
 action``, and the observation is a dict of the format's raw signals (``joint_pos``,
 ``joint_vel``, ``projected_gravity``, ``base_ang_vel``, ``command``), float32, so any layout
 (e.g. groq57) can be built from it. Privileged signals (the dataset's optional privileged
-features plus ``foot_force``) are in ``info["privileged"]``; ``info["action_applied"]`` is the
-action actually applied (the given one plus DART noise when ``action_noise > 0``).
+features plus ``foot_force``, ``com_pos``, and ``frame``: everything in one float32 vector) are
+in ``info["privileged"]``; ``info["action_applied"]`` is the action actually applied (the given
+one plus DART noise when ``action_noise > 0``).
 
 Example:
     >>> from locodata.sim import LocoEnv
@@ -30,6 +31,19 @@ import numpy as np
 from locodata import robots as registry
 from locodata.errors import LocoDataError, require
 from locodata.models import RobotSpec
+from locodata.sim.kernels import (
+    A_HEIGHT,
+    A_N,
+    A_REWARD,
+    A_SUM_VX,
+    A_SUM_WZ,
+    A_TRUNK_TOUCH,
+    A_UPRIGHT,
+    AUX_WIDTH,
+    FRAME_WIDTH,
+    apply_action,
+    observe,
+)
 from locodata.sim.model import CONTROL_DT, DECIMATION, build_model, standing_qpos
 from locodata.sim.terrains import Terrain, check_feasible, make_terrain
 from locodata.terrain import TerrainSpec
@@ -54,12 +68,6 @@ class PushConfig:
     interval: tuple[float, float] = (2.0, 4.0)
     delta_v: tuple[float, float] = (0.2, 0.5)
     duration: float = 0.1
-
-
-def tracking_reward(lin_vel_yaw: np.ndarray, yaw_rate: float, command: np.ndarray) -> float:
-    """A simple velocity-tracking reward (for RL users; collection ignores it)."""
-    err = float((lin_vel_yaw[0] - command[0]) ** 2 + (lin_vel_yaw[1] - command[1]) ** 2)
-    return math.exp(-err / 0.25) + 0.5 * math.exp(-((yaw_rate - command[2]) ** 2) / 0.25)
 
 
 class LocoEnv(gym.Env):
@@ -139,6 +147,18 @@ class LocoEnv(gym.Env):
         })
         self.action_space = box(-ACTION_BOUND, ACTION_BOUND, (12,), np.float32)
         self._cos_tilt = math.cos(math.radians(MAX_TILT_DEG))
+        self._aux = np.zeros(AUX_WIDTH)
+        self._zero_noise = np.zeros(12)
+        self._min_height = MIN_HEIGHT_FRACTION * self.robot.nominal_height
+        d, i = self.data, self.info
+        # MjData arrays are views of buffers that stay in place: fetch them once.
+        self._views = (d.qpos, d.qvel, d.xmat, d.geom_xpos, d.sensordata, d.actuator_force,
+                       d.subtree_com)
+        self._indices = (i.qpos_adr, i.dof_adr, i.root_qpos, i.root_dof, i.trunk_body,
+                         i.foot_geoms, i.foot_touch_adr, i.trunk_touch_adr, i.actuator_ids)
+        self._ctrl = d.ctrl
+        self._terrain_args = self.terrain.kernel_args()
+        self.last_frame = np.zeros(FRAME_WIDTH, np.float32)
         self.episode_seed: int | None = None
         self.perturbation: dict[str, Any] = {}
         self._pushes: list[tuple[int, int, np.ndarray]] = []
@@ -161,6 +181,7 @@ class LocoEnv(gym.Env):
         init_ss, noise_ss, push_ss = np.random.SeedSequence([self.episode_seed, 0x10C0]).spawn(3)
         init_rng = np.random.default_rng(init_ss)
         self._noise_rng = np.random.default_rng(noise_ss)
+        self._noise = np.zeros((0, 12))
         if "command" in options:
             self.command = np.asarray(options["command"], dtype=np.float64).reshape(3)
         span = float(self.terrain.spec.params.get("tread", 0.3))
@@ -179,8 +200,7 @@ class LocoEnv(gym.Env):
         self._steps = 0
         self.success = False
         self.termination = None
-        self._speed_sum = np.zeros(3)
-        self._speed_n = 0
+        self._aux[:] = 0.0
         self._pushes = self._draw_pushes(np.random.default_rng(push_ss))
         self.perturbation = {
             "action_noise_std": self.action_noise,
@@ -213,17 +233,20 @@ class LocoEnv(gym.Env):
         """Apply an action for 20 ms; returns (obs, reward, terminated, truncated, info)."""
         if self.episode_seed is None:
             raise LocoDataError("LocoEnv.step called before reset")
-        a = np.asarray(action, dtype=np.float64).reshape(12)
-        if not np.all(np.isfinite(a)):
-            raise LocoDataError(f"LocoEnv.step: action has non-finite values at step {self._steps}")
-        if self.action_noise > 0:
-            a = a + self._noise_rng.normal(0.0, self.action_noise, 12)
-        applied = np.clip(a, -ACTION_BOUND, ACTION_BOUND)
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (12,):
+            a = a.reshape(12)
+        noise = self._zero_noise if self.action_noise <= 0 else self._noise_at(self._steps)
+        # Applied exactly as stored (float32), so replaying a dataset reproduces the episode.
+        applied = np.empty(12, np.float32)
         d = self.data
-        d.ctrl[self.info.actuator_ids] = self.q_default + self.action_scale * applied
+        if not apply_action(a, noise, ACTION_BOUND, self.q_default, self.action_scale,
+                            self.info.actuator_ids, self._ctrl, applied):
+            raise LocoDataError(f"LocoEnv.step: action has non-finite values at step {self._steps}")
         self._apply_push()
         self._mj.mj_step(self.model, d, nstep=DECIMATION)
         self._mj.mj_kinematics(self.model, d)
+        self._mj.mj_comPos(self.model, d)
         self._steps += 1
         obs, priv = self._observe()
         terminated, reason = self._check_termination(priv)
@@ -234,13 +257,20 @@ class LocoEnv(gym.Env):
                 self.success = self._speed_tracked()
         if terminated or truncated:
             self.termination = reason
-        reward = tracking_reward(self._last_yaw_vel, self._last_yaw_rate, self.command)
+        reward = float(self._aux[A_REWARD])
         if terminated and reason == "fall":
             reward -= 10.0
-        info = {"privileged": priv, "action_applied": applied.astype(np.float32),
+        info = {"privileged": priv, "action_applied": applied,
                 "time": self._steps * CONTROL_DT, "success": self.success,
                 "termination": self.termination}
         return obs, reward, terminated, truncated, info
+
+    def _noise_at(self, step: int) -> np.ndarray:
+        # drawn in blocks of an episode's length: the same seed gives the same noise sequence
+        if step >= self._noise.shape[0]:
+            block = self._noise_rng.normal(0.0, self.action_noise, (self.max_steps, 12))
+            self._noise = np.concatenate([self._noise, block])
+        return self._noise[step]
 
     def _apply_push(self) -> None:
         if not self._pushes:
@@ -253,56 +283,28 @@ class LocoEnv(gym.Env):
 
     # ------------------------------------------------------------------------ observation
     def _observe(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-        d, info = self.data, self.info
-        rq, rd = info.root_qpos, info.root_dof
-        rot = d.xmat[info.trunk_body].reshape(3, 3)
-        lin_world = d.qvel[rd : rd + 3]
-        ang_local = d.qvel[rd + 3 : rd + 6]
-        lin_local = rot.T @ lin_world
-        foot_pos = d.geom_xpos[info.foot_geoms]
-        force = d.sensordata[info.foot_touch_adr]
-        heading = math.atan2(rot[1, 0], rot[0, 0])
-        c, s = math.cos(heading), math.sin(heading)
-        self._last_yaw_vel = (c * lin_world[0] + s * lin_world[1],
-                              -s * lin_world[0] + c * lin_world[1])
-        self._last_yaw_rate = float(rot[2] @ ang_local)
-        obs = {
-            "joint_pos": d.qpos[info.qpos_adr].astype(np.float32),
-            "joint_vel": d.qvel[info.dof_adr].astype(np.float32),
-            "projected_gravity": (-rot[2]).astype(np.float32),
-            "base_ang_vel": ang_local.astype(np.float32),
-            "command": self.command.astype(np.float32),
-        }
-        priv = {
-            "base_lin_vel": lin_local.astype(np.float32),
-            "base_pos": d.qpos[rq : rq + 3].astype(np.float32),
-            "base_quat": d.qpos[rq + 3 : rq + 7].astype(np.float32),
-            "foot_contact": (force > self.contact_threshold).astype(np.float32),
-            "foot_ground_height": self.terrain.ground_height(foot_pos[:, 0], foot_pos[:, 1])
-            .astype(np.float32),
-            "foot_pos": foot_pos.astype(np.float32).ravel(),
-            "joint_torque": d.actuator_force[info.actuator_ids].astype(np.float32),
-            "foot_force": force.astype(np.float32),
-        }
+        f = np.empty(FRAME_WIDTH, np.float32)
+        observe(*self._views, *self._indices, self.command, self.contact_threshold,
+                self._steps * CONTROL_DT >= SPEED_WARMUP_S, *self._terrain_args, f, self._aux)
+        self.last_frame = f
+        obs = {"joint_pos": f[0:12], "joint_vel": f[12:24], "projected_gravity": f[24:27],
+               "base_ang_vel": f[27:30], "command": f[30:33]}
+        priv = {"base_lin_vel": f[33:36], "base_pos": f[36:39], "base_quat": f[39:43],
+                "foot_contact": f[43:47], "foot_ground_height": f[47:51], "foot_pos": f[51:63],
+                "joint_torque": f[63:75], "foot_force": f[75:79], "com_pos": f[79:82],
+                "frame": f}
         return obs, priv
 
     # ------------------------------------------------------------------------ termination
     def _check_termination(self, priv: dict[str, np.ndarray]) -> tuple[bool, str | None]:
-        d, info = self.data, self.info
-        if self._steps * CONTROL_DT >= SPEED_WARMUP_S:
-            self._speed_sum += (self._last_yaw_vel[0], self._last_yaw_vel[1], self._last_yaw_rate)
-            self._speed_n += 1
-        upright = -float(d.xmat[info.trunk_body][8])
-        base = d.qpos[info.root_qpos : info.root_qpos + 3]
-        ground = float(self.terrain.ground_height(base[0], base[1]))
-        fallen = (d.sensordata[info.trunk_touch_adr] > 0.0 or -upright < self._cos_tilt
-                  or base[2] - ground < MIN_HEIGHT_FRACTION * self.robot.nominal_height)
-        if fallen:
+        aux = self._aux
+        if (aux[A_TRUNK_TOUCH] > 0.0 or aux[A_UPRIGHT] < self._cos_tilt
+                or aux[A_HEIGHT] < self._min_height):
             self.success = False
             return True, "fall"
         if self.terrain.goal_x is not None:
-            feet = priv["foot_pos"].reshape(4, 3)
-            if self.terrain.reached_goal(feet[:, 0], feet[:, 2], self.robot.foot_radius):
+            feet = priv["foot_pos"]
+            if self.terrain.reached_goal(feet[0::3], feet[2::3], self.robot.foot_radius):
                 self.success = True
                 if self.terminate_on_success:
                     return True, "success"
@@ -311,10 +313,11 @@ class LocoEnv(gym.Env):
     @property
     def mean_velocity(self) -> np.ndarray:
         """Mean (vx, vy, wz) in the heading frame since the 1 s warm-up (zeros before)."""
-        return self._speed_sum / max(self._speed_n, 1)
+        aux = self._aux
+        return aux[A_SUM_VX : A_SUM_WZ + 1] / max(aux[A_N], 1.0)
 
     def _speed_tracked(self) -> bool:
-        if self._speed_n == 0:
+        if self._aux[A_N] == 0:
             return False
         target = float(self.command[0])
         err = abs(float(self.mean_velocity[0]) - target)

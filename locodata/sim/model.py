@@ -206,7 +206,9 @@ def _resolve_mjcf(spec, robot: RobotSpec) -> tuple[list[str], str, list[str]]:
             raise RobotError(f"{where}: joint '{m}' is not a hinge joint")
     free = [j for j in spec.joints if j.type == mj.mjtJoint.mjJNT_FREE]
     if len(free) != 1:
-        raise RobotError(f"{where}: MJCF needs exactly one free joint on the trunk, found {len(free)}")
+        raise RobotError(
+            f"{where}: MJCF needs exactly one free joint on the trunk, found {len(free)}"
+        )
     trunk_name = source.trunk_body or free[0].parent.name
     if spec.body(trunk_name) is None:
         raise RobotError(f"{where}: trunk body '{trunk_name}' not found")
@@ -268,7 +270,7 @@ def _add_actuators_and_sensors(
     )
     spec.add_sensor(name="trunk_touch", type=mj.mjtSensor.mjSENS_TOUCH,
                     objtype=mj.mjtObj.mjOBJ_SITE, objname="trunk_touch")
-    for leg_name, geom_name in zip(LEG_ORDER, feet):
+    for leg_name, geom_name in zip(LEG_ORDER, feet, strict=True):
         geom = spec.geom(geom_name)
         radius = float(geom.size[0]) if geom.size[0] > 0 else robot.foot_radius
         body = geom.parent
@@ -306,7 +308,8 @@ def build_spec(robot: RobotSpec | str, terrain: Terrain | TerrainSpec | str | No
         _add_generated_robot(spec, robot)
     terrain.add_to(spec)
     _add_actuators_and_sensors(spec, robot, joints, trunk_name, feet)
-    spec.worldbody.add_light(name="sun", pos=[0, 0, 6], dir=[0, 0, -1])
+    if not any(light.name == "sun" for light in spec.lights):
+        spec.worldbody.add_light(name="sun", pos=[0, 0, 6], dir=[0, 0, -1])
     return spec, joints, trunk_name, feet
 
 

@@ -68,53 +68,40 @@ class Terrain:
         return str(self.spec)
 
     # ------------------------------------------------------------------------- heights
+    def kernel_args(self) -> tuple[int, np.ndarray, np.ndarray]:
+        """``(code, params, heights)`` for the compiled kernels of :mod:`locodata.sim.kernels`."""
+        if "kernel" not in self._hfield:
+            from locodata.sim import kernels as k
+
+            p = np.zeros(k.TERRAIN_PARAMS)
+            p[k.T_START], p[k.T_WIDTH], p[k.T_LANDING] = START_X, WIDTH, LANDING
+            p[k.T_RAMP] = RAMP_LENGTH
+            params = self.spec.params
+            if self.kind == "stairs":
+                p[k.T_STEPS] = int(params["num_steps"])
+                p[k.T_TREAD] = float(params["tread"])
+                p[k.T_STEP_H] = float(params["step_height"])
+            if self.kind in ("slope", "rough-slope"):
+                p[k.T_TAN] = math.tan(math.radians(float(params["degrees"])))
+            heights = np.zeros((2, 2))
+            if self.kind == "rough-slope":
+                hf = self._hfield
+                p[k.T_HF_X0], p[k.T_HF_Y0], p[k.T_HF_CELL] = hf["x0"], hf["y0"], hf["cell"]
+                p[k.T_HF_NCOL], p[k.T_HF_NROW] = hf["ncol"], hf["nrow"]
+                heights = np.ascontiguousarray(hf["heights"], dtype=np.float64)
+            self._hfield["kernel"] = (k.TERRAIN_CODES[self.kind], p, heights)
+        return self._hfield["kernel"]
+
     def ground_height(self, x, y):
         """True ground height (m) at world (x, y); numpy arrays or floats broadcast."""
-        x = np.asarray(x, dtype=np.float64)
-        y = np.asarray(y, dtype=np.float64)
-        kind = self.spec.kind
-        if kind == "flat":
-            return np.zeros(np.broadcast(x, y).shape)
-        inside = np.abs(y) <= WIDTH / 2
-        if kind == "stairs":
-            p = self.spec.params
-            n, tread, h = int(p["num_steps"]), float(p["tread"]), float(p["step_height"])
-            end = START_X + (n - 1) * tread + LANDING
-            steps = np.clip(np.floor((x - START_X) / tread) + 1.0, 0.0, n)
-            height = steps * h
-            return np.where(inside & (x < end), height, 0.0)
-        if kind == "slope":
-            return np.where(inside, self._slope_profile(x), 0.0)
-        if kind == "rough-slope":
-            return np.where(inside, self._hfield_height(x, y), 0.0)
-        raise TerrainError(f"terrain kind '{kind}' has no geometry")
+        from locodata.sim.kernels import ground_height_many
 
-    def _slope_profile(self, x):
-        tan = math.tan(math.radians(float(self.spec.params["degrees"])))
-        end = START_X + RAMP_LENGTH + LANDING
-        rise = np.clip(x - START_X, 0.0, RAMP_LENGTH) * tan
-        return np.where((x >= START_X) & (x < end), rise, 0.0)
-
-    def _hfield_height(self, x, y):
-        hf = self._hfield
-        gx = (x - hf["x0"]) / hf["cell"]
-        gy = (y - hf["y0"]) / hf["cell"]
-        ncol, nrow = hf["ncol"], hf["nrow"]
-        valid = (gx >= 0) & (gx <= ncol - 1) & (gy >= 0) & (gy <= nrow - 1)
-        gx = np.clip(gx, 0, ncol - 1 - 1e-9)
-        gy = np.clip(gy, 0, nrow - 1 - 1e-9)
-        c = np.floor(gx).astype(np.int64)
-        r = np.floor(gy).astype(np.int64)
-        fx, fy = gx - c, gy - r
-        z = hf["heights"]
-        z00, z10 = z[r, c], z[r, c + 1]
-        z01, z11 = z[r + 1, c], z[r + 1, c + 1]
-        # MuJoCo splits each cell along the (c, r) -> (c+1, r+1) diagonal.
-        lower = fx >= fy
-        h_lower = z00 + fx * (z10 - z00) + fy * (z11 - z10)
-        h_upper = z00 + fy * (z01 - z00) + fx * (z11 - z01)
-        h = np.where(lower, h_lower, h_upper)
-        return np.where(valid, h, self._slope_profile(x))
+        x, y = np.broadcast_arrays(np.asarray(x, dtype=np.float64),
+                                   np.asarray(y, dtype=np.float64))
+        xs, ys = np.ascontiguousarray(x).ravel(), np.ascontiguousarray(y).ravel()
+        out = np.empty(xs.shape[0])
+        ground_height_many(*self.kernel_args(), xs, ys, out)
+        return out.reshape(x.shape)
 
     def pitch_at(self, x) -> float:
         """Slope angle (rad, positive uphill in +x) of the nominal profile at x."""

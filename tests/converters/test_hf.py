@@ -5,8 +5,9 @@ from __future__ import annotations
 import os
 import tempfile
 
-os.environ["HF_HUB_OFFLINE"] = "1"  # never touch a hub, before any HF library is imported
-os.environ["HF_HOME"] = tempfile.mkdtemp(prefix="locodata-test-hf-")
+# never touch a hub (tests/conftest.py sets the same; kept so this file also runs alone)
+os.environ["HF_HUB_OFFLINE"] = "1"
+os.environ.setdefault("HF_HOME", tempfile.mkdtemp(prefix="locodata-test-hf-"))
 
 import datasets  # noqa: E402
 import numpy as np  # noqa: E402

@@ -11,8 +11,9 @@ import os
 import tempfile
 from pathlib import Path
 
-os.environ["HF_HUB_OFFLINE"] = "1"  # never touch a hub, before any HF library is imported
-os.environ["HF_HOME"] = tempfile.mkdtemp(prefix="locodata-test-hf-")
+# never touch a hub (tests/conftest.py sets the same; kept so this file also runs alone)
+os.environ["HF_HUB_OFFLINE"] = "1"
+os.environ.setdefault("HF_HOME", tempfile.mkdtemp(prefix="locodata-test-hf-"))
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -218,6 +219,30 @@ def test_cli_both_ways(source, tmp_path, capsys):
     assert main(["convert", source.uri, "--to", "parquet", str(tmp_path / "x")]) == 1
     assert "choose one of lerobot, mcap, mcap-ros2" in capsys.readouterr().err
     assert main(["convert", source.uri]) == 1
+
+
+def test_cli_dispatches_to_mcap_both_profiles(tmp_path, capsys):
+    ds = make_synthetic_dataset(
+        tmp_path / "src", robots=["go1"], terrains=["flat"], episodes_per_group=2, length=12
+    )
+    for to in ("mcap", "mcap-ros2"):
+        out, back = tmp_path / to, tmp_path / f"{to}-back"
+        assert main(["convert", ds.uri, "--to", to, str(out), "--json"]) == 0
+        summary = json.loads(capsys.readouterr().out)
+        assert len(summary["files"]) == 2 and all(f.endswith(".mcap") for f in summary["files"])
+        assert main(["convert", str(out), "--from", "mcap", "--out", str(back)]) == 0
+        assert "(2 episodes, 24 frames, robots go1)" in capsys.readouterr().out
+
+
+def test_cli_reports_a_missing_converter_module(source, tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "locodata.converters.mcap", None)
+    assert main(["convert", source.uri, "--to", "mcap", str(tmp_path / "m")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err == (
+        "error: this needs the optional module 'locodata.converters.mcap':"
+        " pip install 'locodata[mcap]'"
+    )
+    assert not (tmp_path / "m").exists()
 
 
 def test_required_features_all_exported(source, tmp_path):

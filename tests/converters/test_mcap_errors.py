@@ -129,8 +129,9 @@ def test_wrong_shape(exported, tmp_path, profile):
 
     bad = tmp_path / "shape.mcap"
     rewrite(exported[profile][0], bad, edit=edit)
-    fails(tmp_path, bad, "shape.mcap", "'/joint_states' cannot be decoded",
-          "frame 3 holds 11 values" if profile == "json" else "message 3 holds 23 numbers, expected 24")
+    detail = ("frame 3 holds 11 values" if profile == "json"
+              else "message 3 holds 23 numbers, expected 24")
+    fails(tmp_path, bad, "shape.mcap", "'/joint_states' cannot be decoded", detail)
 
 
 def test_broken_metadata(exported, tmp_path):

@@ -319,3 +319,26 @@ def test_bad_mapping_files(bag, tmp_path):
 
 def test_foreign_bag_without_mapping_is_refused(bag, tmp_path):
     _fails(tmp_path, bag, None, "not a locodata MCAP export", "mapping")
+
+
+def test_gravity_from_the_accelerometer(bag, tmp_path):
+    mapping = json.loads(json.dumps(MAPPING))
+    mapping["features"]["imu"]["gravity"] = "linear_acceleration"
+    ds = from_mcap(bag, tmp_path / "acc", mapping=mapping)
+    grav = ds.episode(0)["projected_gravity"]
+    np.testing.assert_allclose(grav, np.tile([0.0, 0.0, -1.0], (len(grav), 1)), atol=1e-7)
+
+
+def test_unsupported_message_encoding(tmp_path):
+    from mcap.writer import Writer
+
+    path = tmp_path / "ros1.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros1", library="test")
+        sid = w.register_schema("sensor_msgs/JointState", "ros1msg", b"float64[] position")
+        cid = w.register_channel("/joint_states", "ros1", sid)
+        w.add_message(cid, log_time=1, data=b"\x00" * 8, publish_time=1)
+        w.finish()
+    _fails(tmp_path, path, MAPPING, "'/joint_states' uses message encoding 'ros1'",
+           "supported: cdr, json")

@@ -1,0 +1,141 @@
+"""Collection throughput: `locodata collect` (expert + env + writer) against raw `mj_step`.
+
+Run:
+    python benchmarks/collect.py                       # go1 + b2, flat, 4 × 20 s episodes each
+    python benchmarks/collect.py --robots go1 --episodes 2 --seconds 5
+    python benchmarks/collect.py --workers 1,2         # also the multi-process scaling
+
+What is measured, in one run:
+
+- ``collect``: :func:`locodata.sim.collect.collect` with the trot expert, DART noise 0.2 and
+  every privileged column, in-process (``workers=1``), writing a real dataset (each episode
+  committed durably, compaction and stats at the end). Physics steps per second = 4 × control
+  steps / time.
+- ``raw``: ``mj_step(model, data, nstep=4)`` on the same models, replaying the states the
+  collection recorded (trunk pose and velocity, joint positions and velocities, the applied
+  targets as ctrl), so the physics does the same contacts; only the ``mj_step`` calls are timed.
+
+The machine is shared, so both are timed in CPU seconds of this process (``time.process_time``)
+as well as wall seconds; ``ratio`` (the headline) = collect CPU steps/s ÷ raw CPU steps/s. With
+``--workers 1,2`` the extra runs report wall-clock steps/s of the whole multi-process run
+(CPU time of the workers is not visible from here). The last line is one JSON object with
+``sim_steps_per_s``, ``raw_steps_per_s`` and ``ratio``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def raw_replay(ds_path: Path) -> tuple[float, float, int]:
+    """CPU and wall seconds of ``mj_step`` replaying every recorded frame; physics steps."""
+    import mujoco
+
+    import locodata
+    from locodata.sim.model import build_model
+
+    ds = locodata.open(ds_path)
+    cpu = wall = 0.0
+    steps = 0
+    models = {}
+    for row, ep in ds.iter_episodes():
+        key = (row["robot_id"], row["terrain"])
+        if key not in models:
+            model, info = build_model(ds.robots[row["robot_id"]], row["terrain"])
+            models[key] = (model, info, mujoco.MjData(model))
+        model, info, data = models[key]
+        quat = ep["base_quat"].astype(np.float64)
+        for t in range(len(quat)):
+            data.qpos[info.root_qpos : info.root_qpos + 3] = ep["base_pos"][t]
+            data.qpos[info.root_qpos + 3 : info.root_qpos + 7] = quat[t]
+            data.qpos[info.qpos_adr] = ep["joint_pos"][t]
+            rot = np.empty(9)
+            mujoco.mju_quat2Mat(rot, quat[t] / np.linalg.norm(quat[t]))
+            data.qvel[info.root_dof : info.root_dof + 3] = rot.reshape(3, 3) @ ep["base_lin_vel"][t]
+            data.qvel[info.root_dof + 3 : info.root_dof + 6] = ep["base_ang_vel"][t]
+            data.qvel[info.dof_adr] = ep["joint_vel"][t]
+            spec = info.robot
+            data.ctrl[info.actuator_ids] = (np.asarray(spec.default_joint_pos)
+                                            + spec.action_scale * ep["action_applied"][t])
+            c0, w0 = time.process_time(), time.perf_counter()
+            mujoco.mj_step(model, data, nstep=4)
+            cpu += time.process_time() - c0
+            wall += time.perf_counter() - w0
+            steps += 4
+    return cpu, wall, steps
+
+
+def run_collect(out: Path, robots: str, episodes: int, seconds: float, workers: int):
+    from locodata.sim.collect import collect
+
+    if out.exists():
+        shutil.rmtree(out)
+    c0, w0 = time.process_time(), time.perf_counter()
+    summary = collect(out, robots, "flat", episodes=episodes, seconds=seconds, expert="trot",
+                      workers=workers, seed=0, noise=0.2)
+    return time.process_time() - c0, time.perf_counter() - w0, summary
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--robots", default="go1,b2")
+    parser.add_argument("--episodes", type=int, default=4, help="per robot")
+    parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument("--workers", default="1", help="comma-separated worker counts")
+    args = parser.parse_args()
+    worker_counts = [int(w) for w in args.workers.split(",")]
+
+    tmp = Path(tempfile.mkdtemp(prefix="locodata-bench-collect-"))
+    try:
+        # warm-up: compile the numba kernels and import everything before timing
+        run_collect(tmp / "warmup", args.robots.split(",")[0], 1, 0.5, 1)
+        cpu, wall, summary = run_collect(tmp / "w1", args.robots, args.episodes, args.seconds, 1)
+        steps = summary.sim_steps
+        raw_cpu, raw_wall, raw_steps = raw_replay(tmp / "w1")
+        assert raw_steps == steps, (raw_steps, steps)
+        result = {
+            "robots": args.robots, "episodes_per_robot": args.episodes, "seconds": args.seconds,
+            "physics_steps": steps, "episodes": summary.episodes,
+            "success": summary.successes,
+            "collect_cpu_s": round(cpu, 3), "collect_wall_s": round(wall, 3),
+            "raw_cpu_s": round(raw_cpu, 3), "raw_wall_s": round(raw_wall, 3),
+            "sim_steps_per_s": round(steps / cpu, 1),
+            "raw_steps_per_s": round(raw_steps / raw_cpu, 1),
+            "sim_steps_per_s_wall": round(steps / wall, 1),
+            "raw_steps_per_s_wall": round(raw_steps / raw_wall, 1),
+        }
+        result["ratio"] = round(result["sim_steps_per_s"] / result["raw_steps_per_s"], 3)
+        result["ratio_wall"] = round(result["sim_steps_per_s_wall"]
+                                     / result["raw_steps_per_s_wall"], 3)
+        scaling = {}
+        for k in worker_counts:
+            if k == 1:
+                scaling["1"] = result["sim_steps_per_s_wall"]
+                continue
+            _, wall_k, summary_k = run_collect(tmp / f"w{k}", args.robots, args.episodes,
+                                               args.seconds, k)
+            scaling[str(k)] = round(summary_k.sim_steps / wall_k, 1)
+        result["wall_steps_per_s_by_workers"] = scaling
+        result["machine"] = f"{platform.machine()} {platform.processor() or ''}".strip()
+        print(f"collect: {result['sim_steps_per_s']:.0f} physics steps/s (CPU), "
+              f"{result['sim_steps_per_s_wall']:.0f} (wall) over {steps} steps")
+        print(f"raw mj_step replay: {result['raw_steps_per_s']:.0f} steps/s (CPU), "
+              f"{result['raw_steps_per_s_wall']:.0f} (wall)")
+        print(f"ratio collect/raw: {result['ratio']:.2f} (CPU), {result['ratio_wall']:.2f} (wall)"
+              f"; wall steps/s by workers: {scaling}")
+        print(json.dumps(result))
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,7 @@
+"""``python -m locodata ...`` runs the ``locodata`` command (e.g. ``torchrun -m locodata train``)."""
+
+import sys
+
+from locodata.cli import main
+
+sys.exit(main())

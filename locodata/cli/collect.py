@@ -1,0 +1,93 @@
+"""``locodata collect``: expert demonstrations in simulation (thin wrapper over
+:func:`locodata.sim.collect.collect`)."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from locodata.cli.app import app
+
+console = Console(stderr=True)
+
+
+@app.command()
+def collect(
+    robots: Annotated[str, typer.Option(help="ids, 'all', 'training' or 'random:<n>[@seed]'")],
+    terrains: Annotated[str, typer.Option(
+        help="flat, stairs:<m>, slope:<deg>, rough-slope:<deg> (comma-separated)")],
+    out: Annotated[str, typer.Option(help="output dataset directory")],
+    episodes: Annotated[int, typer.Option(help="episodes per robot × terrain")] = 10,
+    seconds: Annotated[float, typer.Option(help="episode time limit (s)")] = 20.0,
+    expert: Annotated[str, typer.Option(
+        help="auto | trot | stairs | onnx:PATH | torchscript:PATH")] = "auto",
+    workers: Annotated[int, typer.Option(help="worker processes")] = 1,
+    seed: Annotated[int, typer.Option(help="run seed")] = 0,
+    resume: Annotated[bool, typer.Option("--resume", help="complete an interrupted run")] = False,
+    noise: Annotated[float, typer.Option(
+        help="DART noise std on the applied action (0 = off)")] = 0.2,
+    pushes: Annotated[bool, typer.Option("--pushes", help="random trunk pushes")] = False,
+    successful_only: Annotated[bool, typer.Option(
+        "--successful-only", help="store only successful episodes")] = False,
+    command_vx: Annotated[str, typer.Option(
+        help="forward command (m/s): V or LO:HI drawn per episode")] = "1.0",
+    as_json: Annotated[bool, typer.Option("--json", help="print the summary as JSON")] = False,
+) -> None:
+    """Collect expert episodes for robots × terrains into a locodata dataset."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    from locodata.cli.core import emit_json
+    from locodata.errors import require
+
+    require("mujoco", "sim")
+    from locodata.sim.collect import collect as run_collect
+    from locodata.sim.collect import summary_dict
+
+    progress = Progress(
+        TextColumn("[bold]collect"), BarColumn(), MofNCompleteColumn(),
+        TextColumn("{task.fields[rate]} ep/s · success {task.fields[success]}"),
+        console=console, auto_refresh=False, transient=False,
+    )
+    bar = None
+
+    def on_episode(summary, result) -> None:
+        nonlocal bar
+        if bar is None:
+            bar = progress.add_task("collect", total=summary.total, completed=summary.skipped,
+                                    rate="-", success="-")
+            progress.start()
+        rate = summary.episodes / max(summary.elapsed, 1e-9)
+        progress.update(bar, completed=summary.skipped + summary.episodes, rate=f"{rate:.2f}",
+                        success=f"{summary.successes}/{summary.episodes}")
+        progress.refresh()
+
+    try:
+        summary = run_collect(
+            out, robots, terrains, episodes=episodes, seconds=seconds, expert=expert,
+            workers=workers, seed=seed, resume=resume, noise=noise, pushes=pushes,
+            successful_only=successful_only, command_vx=command_vx, progress=on_episode,
+        )
+    except KeyboardInterrupt:
+        progress.stop()
+        console.print(f"interrupted: finished episodes are saved in {out};"
+                      " rerun with --resume to complete the run")
+        raise typer.Exit(130) from None
+    progress.stop()
+    if as_json:
+        emit_json(summary_dict(summary))
+        return
+    table = Table(title=f"collected into {out}")
+    for col in ("robot", "terrain", "episodes", "success", "falls", "mean vx m/s", "written",
+                "frames"):
+        table.add_column(col)
+    for row in summary.rows():
+        table.add_row(row["robot"], row["terrain"], str(row["episodes"]),
+                      f"{100 * row['success_rate']:.0f}%", str(row["falls"]),
+                      f"{row['mean_vx']:.2f}", str(row["written"]), str(row["frames"]))
+    Console().print(table)
+    rate = summary.sim_steps / max(summary.elapsed, 1e-9)
+    Console().print(f"{summary.episodes} episodes in {summary.elapsed:.1f} s"
+                    f" ({rate:.0f} physics steps/s); {summary.skipped} were done before")

@@ -1,0 +1,177 @@
+"""``locodata train`` (GRoQ-LoCO behaviour cloning) and ``locodata export RUN --onnx``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from locodata.cli.app import app
+from locodata.cli.core import emit_json
+
+console = Console(stderr=True)
+
+# options whose value is taken from the stored run on --resume unless given
+_RESUMABLE = ("batch", "window", "tbptt", "warmup", "lr", "seed", "layout", "val_fraction",
+              "robot", "terrain", "skill", "save_every", "log_every")
+
+
+def _sigma_line(names: list[str], sigma: list[float]) -> str:
+    return " ".join(f"{n}={s:.3f}" for n, s in zip(names, sigma, strict=False))
+
+
+class _ProgressView:
+    """Rich progress: a bar with loss / action MSE / frames/s, and a σ line every log interval."""
+
+    def __init__(self, total: int, start: int, log_every: int, names: list[str]) -> None:
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        self.names, self.log_every = names, log_every
+        self.progress = Progress(
+            TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
+            TextColumn("{task.fields[info]}"), TimeElapsedColumn(), TimeRemainingColumn(),
+            console=console, transient=False,
+        )
+        self.task = self.progress.add_task("train", total=total, completed=start, info="")
+
+    def __enter__(self) -> _ProgressView:
+        self.progress.__enter__()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.progress.__exit__(*exc)
+
+    def __call__(self, m: dict[str, Any]) -> None:
+        warm = " warm-up" if m["warmup"] else ""
+        info = (f"loss {m['loss']:+.4f}  mse {m['action_mse']:.4f}  "
+                f"{m['frames_per_s']:,.0f} frames/s{warm}")
+        self.progress.update(self.task, completed=m["epoch"], info=info)
+        if m["epoch"] % self.log_every == 0:
+            self.progress.console.print(f"epoch {m['epoch']}: loss {m['loss']:+.4f}  σ "
+                                        + _sigma_line(self.names, m["sigma"]))
+
+
+def _report_table(rep: dict[str, Any]) -> Table:
+    table = Table(title=f"run {rep['run']}")
+    table.add_column("metric")
+    table.add_column("value")
+    rows = [
+        ("epochs (sampled batches)", f"{rep['epochs']}"
+         + (f" (resumed at {rep['resumed_from']})" if rep["resumed_from"] else "")),
+        ("updates (Adam steps)", str(rep["updates"])),
+        ("frames trained", f"{rep['frames']:,}"),
+        ("time", f"{rep['seconds']:.1f} s"),
+        ("frames/s", f"{rep['frames_per_s']:,.0f}"),
+        ("loss first → last", f"{rep['loss_first']:+.4f} → {rep['loss_last']:+.4f}"),
+    ]
+    if rep.get("val_action_mse") is not None:
+        ratio = rep["val_baseline_mse"] / max(rep["val_action_mse"], 1e-12)
+        rows.append(("held-out action MSE", f"{rep['val_action_mse']:.5f}"))
+        rows.append(("mean-action baseline MSE", f"{rep['val_baseline_mse']:.5f} ({ratio:.1f}×)"))
+    rows.append(("σ per joint", _sigma_line(rep["action_names"], rep["sigma"])))
+    for k, v in rows:
+        table.add_row(k, v)
+    return table
+
+
+@app.command()
+def train(
+    data: Annotated[str, typer.Option("--data", help="dataset directory or URL")],
+    out: Annotated[Path, typer.Option("--out", help="run directory to write")],
+    steps: Annotated[int, typer.Option(help="epochs (one sampled batch each, as in the paper)")
+                     ] = 1000,
+    batch: Annotated[int | None, typer.Option(help="episodes per batch [400]")] = None,
+    window: Annotated[int | None, typer.Option(help="attention window W [100]")] = None,
+    tbptt: Annotated[int | None, typer.Option(help="steps per update / BPTT truncation [20]")
+                     ] = None,
+    warmup: Annotated[int | None, typer.Option(help="epochs resetting the state after each"
+                                               " update [50]")] = None,
+    lr: Annotated[float | None, typer.Option(help="Adam learning rate [1e-3]")] = None,
+    seed: Annotated[int | None, typer.Option(help="seed [0]")] = None,
+    robot_encoding: Annotated[bool, typer.Option(
+        "--robot-encoding", help="append the robot encoding (appendix-B ablation)")] = False,
+    layout: Annotated[str | None, typer.Option(help="observation layout [groq57]")] = None,
+    robot: Annotated[str | None, typer.Option(help="train on these robots only (a,b)")] = None,
+    terrain: Annotated[str | None, typer.Option(help="these terrains only (a,b)")] = None,
+    skill: Annotated[str | None, typer.Option(help="these skills only (a,b)")] = None,
+    val_fraction: Annotated[float | None, typer.Option(
+        help="hold out this fraction of episodes and report their action MSE [0]")] = None,
+    save_every: Annotated[int | None, typer.Option(help="epochs between checkpoints [50]")
+                          ] = None,
+    log_every: Annotated[int | None, typer.Option(help="epochs between σ lines [10]")] = None,
+    threads: Annotated[int | None, typer.Option(help="torch CPU threads")] = None,
+    device: Annotated[str, typer.Option(
+        help="cpu, cuda (under torchrun: each rank's LOCAL_RANK GPU) or auto")] = "cpu",
+    dist_backend: Annotated[str, typer.Option(
+        help="under torchrun: auto (nccl on a GPU, gloo on the CPU), gloo or nccl")] = "auto",
+    resume: Annotated[bool, typer.Option("--resume", help="continue the run in --out")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="print the report as JSON")] = False,
+) -> None:
+    """Train a GRoQ-LoCO policy on a dataset; RUN/ gets config, weights, stats, layout.
+
+    Under ``torchrun`` every process trains on its own share of the episodes and rank 0 writes
+    the run (see docs/scale.md).
+    """
+    from locodata.bc import checkpoint as ck
+    from locodata.bc import distributed as dd
+    from locodata.bc.train import TrainConfig, Trainer
+
+    given = {k: v for k, v in {
+        "batch": batch, "window": window, "tbptt": tbptt, "warmup": warmup, "lr": lr,
+        "seed": seed, "layout": layout, "robot": robot, "terrain": terrain, "skill": skill,
+        "val_fraction": val_fraction, "save_every": save_every, "log_every": log_every,
+    }.items() if v is not None}
+    base: dict[str, Any] = {}
+    if resume and (out / ck.CONFIG_NAME).exists():
+        stored = ck.read_json(ck.check_run_dir(out) / ck.CONFIG_NAME)["train"]
+        base = {k: stored[k] for k in (*_RESUMABLE, "model", "success") if k in stored}
+        robot_encoding = robot_encoding or bool(stored.get("robot_encoding"))
+    ctx = dd.init_distributed(dist_backend, device) if dd.launched_by_torchrun() else None
+    try:
+        cfg = TrainConfig(data=data, out=str(out), steps=steps, threads=threads,
+                          robot_encoding=robot_encoding,
+                          rank=ctx.rank if ctx else 0, world_size=ctx.world_size if ctx else 1,
+                          device=ctx.device if ctx else dd.resolve_device(device),
+                          **{**base, **given})
+        trainer = Trainer(cfg, resume=resume)
+        if cfg.rank != 0:  # rank 0 reports for the job
+            trainer.fit()
+            return
+        with _ProgressView(cfg.steps, min(trainer.epoch, cfg.steps), cfg.log_every,
+                           trainer.action_names) as view:
+            rep = trainer.fit(view).to_dict()
+    finally:
+        if ctx is not None:
+            dd.shutdown()
+    if as_json:
+        emit_json(rep)
+    else:
+        Console().print(_report_table(rep))
+
+
+@app.command()
+def export(
+    run: Annotated[Path, typer.Argument(help="training run directory")],
+    onnx: Annotated[bool, typer.Option("--onnx", help="write a single-step ONNX graph")] = False,
+    output: Annotated[Path | None, typer.Option("--output", "-o",
+                                                help="file to write [RUN/policy.onnx]")] = None,
+) -> None:
+    """Export a trained policy for deployment (``--onnx``: state-in, state-out step graph)."""
+    from locodata.errors import LocoDataError
+
+    if not onnx:
+        raise LocoDataError("choose an export format: --onnx")
+    from locodata.bc.export import export_onnx
+
+    path = export_onnx(run, output)
+    typer.echo(f"wrote {path} (checked against torch)")

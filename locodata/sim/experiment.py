@@ -1,0 +1,334 @@
+"""The paper's experiment end to end: collect → compose → train → eval, for ``demo`` and
+``reproduce``.
+
+Every stage is restartable: pools are collected with ``resume`` (an interrupted collection
+completes, a finished one is reused), a finished training run (``report.json``) is reused and an
+interrupted one resumed, a finished evaluation (``results.json``) is reused. The stage functions
+take a :class:`Reporter` that the CLI turns into progress bars.
+
+Example:
+    >>> from locodata.sim.experiment import SCALES, run_setting
+    >>> out = run_setting(3, SCALES["demo"], "demo-out")                # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from locodata.errors import LocoDataError, SelectionError
+from locodata.settings import resolve_setting
+
+
+@dataclass(frozen=True)
+class Scale:
+    """How much data, training and evaluation one run of the pipeline uses."""
+
+    name: str
+    flat_episodes: int
+    flat_seconds: float
+    stair_episodes: int  # per robot and stair height
+    stair_seconds: float
+    train_steps: int
+    train_batch: int
+    warmup: int
+    window: int = 100
+    model: dict[str, Any] = field(default_factory=dict)
+    stair_heights: tuple[float, ...] = (0.13, 0.17)
+    noise: float = 0.2
+    eval_robots: str = "go1,stoch5,b1,b2,aliengo,stoch3"
+    eval_terrains: str = "stairs:0.13,stairs:0.17,stairs:0.21,stairs:0.25,stairs:0.29,flat"
+    eval_episodes: int = 1
+    eval_batch: int = 8
+
+
+#: ``demo``: minutes on a laptop; ``small``: about two hours on a 2-core CPU for settings 1-5;
+#: ``paper``: the paper's batch and model on enough data for a GPU box.
+SCALES: dict[str, Scale] = {
+    "demo": Scale("demo", flat_episodes=6, flat_seconds=8.0, stair_episodes=3,
+                  stair_seconds=60.0, train_steps=40, train_batch=64, warmup=8,
+                  model={"emb_dim": 32, "gru_hidden": 32, "mlp_hidden": 128}, window=50,
+                  stair_heights=(0.13,), eval_robots="go1,aliengo,stoch3,b1",
+                  eval_terrains="flat,stairs:0.13,stairs:0.17", eval_batch=4),
+    "small": Scale("small", flat_episodes=8, flat_seconds=10.0, stair_episodes=4,
+                   stair_seconds=60.0, train_steps=120, train_batch=64, warmup=12,
+                   model={"emb_dim": 32, "gru_hidden": 32, "mlp_hidden": 128}, window=50),
+    "paper": Scale("paper", flat_episodes=100, flat_seconds=20.0, stair_episodes=50,
+                   stair_seconds=90.0, train_steps=2000, train_batch=400, warmup=50,
+                   eval_terrains="stairs:0.13,stairs:0.17,stairs:0.21,stairs:0.25,stairs:0.29,"
+                                 "slope:25,slope:30,slope:40,rough-slope:25,rough-slope:30,"
+                                 "rough-slope:40,flat",
+                   eval_episodes=3, eval_batch=16),
+}
+
+
+class Reporter:
+    """Progress hooks; the default prints one plain line per stage and per milestone."""
+
+    def stage(self, name: str, detail: str = "", total: int | None = None) -> None:
+        """A new stage starts (``total``: its episodes or epochs, where known)."""
+        print(f"== {name}" + (f": {detail}" if detail else ""), flush=True)
+
+    def info(self, message: str) -> None:
+        print(message, flush=True)
+
+    def collect_progress(self, summary: Any, result: Any) -> None:
+        done = summary.skipped + summary.episodes
+        if summary.episodes % 5 == 0 or done == summary.total:
+            print(f"  collect {done}/{summary.total} episodes, success"
+                  f" {summary.successes}/{summary.episodes}", flush=True)
+
+    def train_progress(self, metrics: dict[str, Any]) -> None:
+        if metrics["epoch"] % 10 == 0:
+            print(f"  train epoch {metrics['epoch']}: loss {metrics['loss']:+.4f}", flush=True)
+
+    def eval_progress(self, done: int, total: int, job: Any) -> None:
+        print(f"  eval {done}/{total} episodes", flush=True)
+
+    def close(self) -> None:
+        """Called when the pipeline ends (bars are closed)."""
+
+
+@dataclass
+class StageTimes:
+    """Wall seconds per stage (what docs/results.md reports as the cost)."""
+
+    collect: float = 0.0
+    compose: float = 0.0
+    train: float = 0.0
+    eval: float = 0.0
+
+    @property
+    def total(self) -> float:
+        return self.collect + self.compose + self.train + self.eval
+
+
+# ---------------------------------------------------------------------------- collect
+def needed_cells(settings: list[str]) -> dict[str, list[str]]:
+    """Robots needing flat and stair data over the given settings (sorted, unique)."""
+    flat: set[str] = set()
+    stair: set[str] = set()
+    for s in settings:
+        spec = resolve_setting(s)
+        flat.update(spec.flat)
+        stair.update(spec.stair)
+    return {"flat": sorted(flat), "stair": sorted(stair)}
+
+
+def collect_pools(root: Path, cells: dict[str, list[str]], scale: Scale, *, workers: int,
+                  seed: int, reporter: Reporter) -> list[Path]:
+    """Collect (or complete) the flat pool and the stair pool under ``root``."""
+    from locodata.sim.collect import collect
+
+    pools = []
+    jobs = [("flat", cells["flat"], "flat", scale.flat_episodes, scale.flat_seconds),
+            ("stairs", cells["stair"], ",".join(f"stairs:{h:g}" for h in scale.stair_heights),
+             scale.stair_episodes, scale.stair_seconds)]
+    for name, robots, terrains, episodes, seconds in jobs:
+        if not robots:
+            continue
+        path = root / f"pool-{name}"
+        resume = (path / "locodata.json").exists()
+        reporter.stage(f"collect {name}", f"{','.join(robots)} on {terrains}, {episodes}"
+                       f" episode(s) each, ≤{seconds:g} s" + (" (resuming)" if resume else ""),
+                       total=len(robots) * len(terrains.split(",")) * episodes)
+        summary = collect(path, ",".join(robots), terrains, episodes=episodes, seconds=seconds,
+                          workers=workers, seed=seed, resume=resume, noise=scale.noise,
+                          progress=reporter.collect_progress)
+        for row in summary.rows():
+            reporter.info(f"  {row['robot']:>8} {row['terrain']:<12} success"
+                          f" {row['success_rate']:.0%} of {row['episodes']}, vx {row['mean_vx']}")
+        pools.append(path)
+    return pools
+
+
+# ---------------------------------------------------------------------------- compose
+def _heights_with_data(pools: list[Path], robots: list[str]) -> list[float]:
+    """Stair heights at which every one of ``robots`` has a successful episode."""
+    import json
+
+    from locodata.reader import open_dataset
+
+    have: dict[str, set[float]] = {r: set() for r in robots}
+    for p in pools:
+        ds = open_dataset(p)
+        ep = ds.episodes
+        for rid, skill, ok, params in zip(ep["robot_id"].to_pylist(), ep["skill"].to_pylist(),
+                                          ep["success"].to_pylist(),
+                                          ep["terrain_params"].to_pylist(), strict=True):
+            if rid in have and skill == "stair" and ok:
+                have[rid].add(round(float(json.loads(params)["step_height"]), 4))
+    common = set.intersection(*have.values()) if have else set()
+    return sorted(common)
+
+
+def compose_setting(setting: str, pools: list[Path], root: Path, scale: Scale, *, seed: int,
+                    reporter: Reporter) -> tuple[Path, str]:
+    """Compose the setting from the pools; falls back to the stair heights that have data.
+
+    Returns the composed folder and a note (empty, or what had to change).
+    """
+    from locodata.composer import compose
+
+    out = root / f"setting-{setting}"
+    spec = resolve_setting(setting)
+    heights = list(scale.stair_heights)
+    reporter.stage(f"compose setting {setting}", spec.summary())
+    try:
+        ds = compose(setting, [str(p) for p in pools], out, seed=seed, stair_heights=heights,
+                     overwrite=True)
+        note = ""
+    except SelectionError as exc:
+        usable = [h for h in _heights_with_data(pools, spec.stair) if h in heights] or \
+            _heights_with_data(pools, spec.stair)
+        if not usable or usable == heights:
+            raise
+        note = (f"stairs at {', '.join(f'{h:g}' for h in usable)} m only: {exc}")
+        reporter.info(f"  {note}")
+        ds = compose(setting, [str(p) for p in pools], out, seed=seed, stair_heights=usable,
+                     overwrite=True)
+    reporter.info(f"  {ds.num_episodes} episodes ({ds.num_frames} frames),"
+                  f" {ds.manifest.provenance.parameters['episodes_per_group']} per robot × skill")
+    return out, note
+
+
+# ------------------------------------------------------------------------------ train
+def train_setting(setting: str, data: Path, root: Path, scale: Scale, *, seed: int,
+                  reporter: Reporter, threads: int | None = None) -> Path:
+    """Train (or resume, or reuse) the policy of one setting."""
+    from locodata.bc.train import TrainConfig, train
+
+    run = root / f"run-{setting}"
+    if (run / "report.json").exists():
+        reporter.stage(f"train setting {setting}", f"reusing the finished run {run}")
+        return run
+    resume = (run / "trainer.json").exists()
+    cfg = TrainConfig(data=str(data), out=str(run), steps=scale.train_steps,
+                      batch=scale.train_batch, warmup=scale.warmup, window=scale.window,
+                      model=dict(scale.model), seed=seed, threads=threads,
+                      save_every=max(1, scale.train_steps // 4),
+                      log_every=max(1, min(10, scale.train_steps // 4)))
+    reporter.stage(f"train setting {setting}", f"{scale.train_steps} epochs of ≤"
+                   f"{scale.train_batch} episodes" + (" (resuming)" if resume else ""),
+                   total=scale.train_steps)
+    rep = train(cfg, resume=resume, progress=reporter.train_progress)
+    reporter.info(f"  loss {rep.loss_first:+.4f} → {rep.loss_last:+.4f},"
+                  f" {rep.frames_per_s:,.0f} frames/s, {rep.seconds:.0f} s")
+    return run
+
+
+# ------------------------------------------------------------------------------- eval
+def eval_setting(setting: str, run: Path, data: Path, root: Path, scale: Scale, *,
+                 workers: int, seed: int, reporter: Reporter, plots: bool = True):
+    """Evaluate one setting's policy (reusing a finished evaluation) and write its plots."""
+    from locodata.sim.eval_results import RESULTS_JSON, EvalResults
+    from locodata.sim.evaluate import evaluate
+
+    out = root / f"eval-{setting}"
+    if (out / RESULTS_JSON).exists():
+        reporter.stage(f"eval setting {setting}", f"reusing {out}")
+        return EvalResults.load(out), out
+    reporter.stage(f"eval setting {setting}", f"{scale.eval_robots} on {scale.eval_terrains},"
+                   f" {scale.eval_episodes} episode(s) per cell")
+    res = evaluate(run, scale.eval_robots, scale.eval_terrains, episodes=scale.eval_episodes,
+                   seed=seed, workers=workers, batch=scale.eval_batch, setting_from=data,
+                   progress=reporter.eval_progress)
+    res.save(out)
+    if plots:
+        from locodata.errors import MissingExtraError
+
+        try:
+            from locodata.sim.plots import write_plots
+
+            write_plots(res, out / "plots")
+        except MissingExtraError as exc:
+            reporter.info(f"  plots skipped: {exc}")
+    return res, out
+
+
+@dataclass
+class SettingOutcome:
+    """One setting's folders, results and cost."""
+
+    setting: str
+    data: Path | None = None
+    run: Path | None = None
+    eval_dir: Path | None = None
+    results: Any = None
+    note: str = ""
+    error: str = ""
+    times: StageTimes = field(default_factory=StageTimes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"setting": self.setting, "data": str(self.data), "run": str(self.run),
+                "eval": str(self.eval_dir), "note": self.note, "error": self.error,
+                "times": asdict(self.times)}
+
+
+def run_pipeline(settings: list[str], scale: Scale, out: str | os.PathLike, *,
+                 workers: int = 2, seed: int = 0, reporter: Reporter | None = None,
+                 plots: bool = True, threads: int | None = None
+                 ) -> tuple[list[SettingOutcome], StageTimes]:
+    """Collect once for all settings, then compose, train and evaluate each.
+
+    A setting whose data cannot be composed is reported (``error``) and skipped; the others
+    still run. Returns the outcomes and the shared collection cost.
+    """
+    reporter = reporter or Reporter()
+    root = Path(out)
+    root.mkdir(parents=True, exist_ok=True)
+    shared = StageTimes()
+    t0 = time.perf_counter()
+    pools = collect_pools(root, needed_cells(settings), scale, workers=workers, seed=seed,
+                          reporter=reporter)
+    shared.collect = time.perf_counter() - t0
+    outcomes = []
+    for s in settings:
+        o = SettingOutcome(setting=s)
+        outcomes.append(o)
+        t = time.perf_counter()
+        try:
+            o.data, o.note = compose_setting(s, pools, root, scale, seed=seed, reporter=reporter)
+        except LocoDataError as exc:
+            o.error = " ".join(str(exc).split())
+            reporter.info(f"  setting {s} skipped: {o.error}")
+            continue
+        o.times.compose = time.perf_counter() - t
+        t = time.perf_counter()
+        o.run = train_setting(s, o.data, root, scale, seed=seed, reporter=reporter,
+                              threads=threads)
+        o.times.train = time.perf_counter() - t
+        t = time.perf_counter()
+        o.results, o.eval_dir = eval_setting(s, o.run, o.data, root, scale, workers=workers,
+                                             seed=seed, reporter=reporter, plots=plots)
+        o.times.eval = time.perf_counter() - t
+    reporter.close()
+    return outcomes, shared
+
+
+def parse_settings(text: str) -> list[str]:
+    """``1-5`` / ``1,3,5`` / ``3`` -> ``["1", ...]`` (each must be a preset)."""
+    out: list[str] = []
+    for part in (p.strip() for p in str(text).split(",") if p.strip()):
+        lo, sep, hi = part.partition("-")
+        if sep:
+            if not (lo.isdigit() and hi.isdigit()) or int(lo) > int(hi):
+                raise SelectionError(f"bad settings '{text}': use e.g. 1-5 or 1,3")
+            out.extend(str(i) for i in range(int(lo), int(hi) + 1))
+        else:
+            out.append(part)
+    for s in out:
+        resolve_setting(s)  # raises naming the bad one
+    if not out:
+        raise SelectionError("no settings given")
+    return list(dict.fromkeys(out))
+
+
+def scale_named(name: str, **overrides: Any) -> Scale:
+    """A preset scale, optionally with fields replaced."""
+    if name not in SCALES:
+        raise SelectionError(f"unknown scale '{name}' (known: {', '.join(SCALES)})")
+    return replace(SCALES[name], **{k: v for k, v in overrides.items() if v is not None})

@@ -1,0 +1,233 @@
+"""Geometry for the statically stable crawl: centre of mass, support triangles, footholds.
+
+Everything here is small vectorised numpy over the four legs (FL, FR, RL, RR) and works in
+the world frame unless a name says ``body``.
+
+Example:
+    >>> import numpy as np
+    >>> tri = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    >>> round(float(triangle_margin(np.array([0.2, 0.2]), tri)), 3)
+    0.2
+    >>> project_into_triangle(np.array([2.0, 2.0]), tri, inset=0.1).round(3).tolist()
+    [0.429, 0.429]
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from locodata.models import RobotSpec
+from locodata.sim.experts.kinematics import LegKinematics
+from locodata.sim.model import LEG_MASS_FRACTION, LEG_PART_FRACTIONS, TRUNK_MASS_FRACTION
+from locodata.sim.terrains import START_X, Terrain
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix (world ← body) of a (w, x, y, z) quaternion."""
+    w, x, y, z = (float(v) for v in q)
+    s = 2.0 / (w * w + x * x + y * y + z * z)
+    return np.array([
+        [1 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)],
+        [s * (x * y + w * z), 1 - s * (x * x + z * z), s * (y * z - w * x)],
+        [s * (x * z - w * y), s * (y * z + w * x), 1 - s * (x * x + y * y)],
+    ])
+
+
+def yaw_pitch_matrix(yaw: float, pitch_up: float) -> np.ndarray:
+    """World ← body rotation for a heading ``yaw`` and a nose-up ``pitch_up`` (rad)."""
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    cp, sp = math.cos(pitch_up), math.sin(pitch_up)
+    # Rz(yaw) @ Ry(-pitch_up): a positive pitch_up lifts the nose (+x towards +z).
+    return np.array([[cy * cp, -sy, -cy * sp], [sy * cp, cy, -sy * sp], [sp, 0.0, cp]])
+
+
+class MassModel:
+    """Centre of mass of the generated robot (56 % trunk, 11 % per leg) from joint angles.
+
+    The generated model's mass split is known exactly (:mod:`locodata.sim.model`); an MJCF
+    robot gets the same approximation.
+    """
+
+    def __init__(self, robot: RobotSpec, legs: LegKinematics) -> None:
+        self.legs = legs
+        leg_mass = LEG_MASS_FRACTION
+        self.w_hip = leg_mass * LEG_PART_FRACTIONS["hip"]
+        self.w_thigh = leg_mass * LEG_PART_FRACTIONS["thigh"]
+        self.w_calf = leg_mass * LEG_PART_FRACTIONS["calf"]
+        self.w_foot = leg_mass * LEG_PART_FRACTIONS["foot"]
+        self.w_trunk = TRUNK_MASS_FRACTION
+        self.total = self.w_trunk + 4 * leg_mass
+
+    def body_offset(self, q: np.ndarray) -> np.ndarray:
+        """CoM relative to the trunk centre, in the trunk frame, for joint angles (4, 3)."""
+        lg = self.legs
+        q0, q1 = q[:, 0], q[:, 1]
+        c0, s0 = np.cos(q0), np.sin(q0)
+        lat = lg.lateral
+        kx = -lg.l1 * np.sin(q1)
+        kz = -lg.l1 * np.cos(q1)
+        foot = lg.forward(q) - lg.hip
+        knee = np.stack([kx, lat * c0 - kz * s0, lat * s0 + kz * c0], 1)
+        thigh0 = np.stack([np.zeros(4), lat * c0, lat * s0], 1)
+        hip_link = 0.5 * thigh0
+        legs = (self.w_hip * hip_link + self.w_thigh * 0.5 * (thigh0 + knee)
+                + self.w_calf * 0.5 * (knee + foot) + self.w_foot * foot)
+        leg_total = self.w_hip + self.w_thigh + self.w_calf + self.w_foot
+        weighted = legs.sum(0) + leg_total * lg.hip.sum(0)
+        return weighted / self.total
+
+
+def triangle_margin(point: np.ndarray, tri: np.ndarray) -> float:
+    """Signed distance (m) from ``point`` (2,) to the nearest edge of ``tri`` (3, 2); > 0 inside."""
+    a, b, c = tri
+    area2 = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+    if area2 < 0:
+        tri = tri[[0, 2, 1]]
+    edges = np.roll(tri, -1, axis=0) - tri
+    rel = point[None, :] - tri
+    cross = edges[:, 0] * rel[:, 1] - edges[:, 1] * rel[:, 0]
+    length = np.maximum(np.hypot(edges[:, 0], edges[:, 1]), 1e-9)
+    return float(np.min(cross / length))
+
+
+def inset_triangle(tri: np.ndarray, inset: float) -> np.ndarray:
+    """The triangle shrunk towards its incentre so every edge moves in by ``inset``."""
+    a, b, c = tri
+    la = float(np.hypot(*(b - c)))
+    lb = float(np.hypot(*(c - a)))
+    lc = float(np.hypot(*(a - b)))
+    perimeter = max(la + lb + lc, 1e-9)
+    incentre = (la * a + lb * b + lc * c) / perimeter
+    s = 0.5 * perimeter
+    area = abs((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])) * 0.5
+    radius = area / s
+    if radius <= inset:
+        return np.repeat(incentre[None, :], 3, axis=0)
+    return incentre + (tri - incentre) * ((radius - inset) / radius)
+
+
+def project_into_triangle(point: np.ndarray, tri: np.ndarray, inset: float) -> np.ndarray:
+    """The point of the inset triangle closest to ``point`` (the point itself if inside)."""
+    shrunk = inset_triangle(tri, inset)
+    if triangle_margin(point, shrunk) >= 0 or np.allclose(shrunk[0], shrunk[1]):
+        return point.copy() if triangle_margin(point, shrunk) >= 0 else shrunk[0].copy()
+    best, best_d = point, np.inf
+    for i in range(3):
+        p, q = shrunk[i], shrunk[(i + 1) % 3]
+        e = q - p
+        t = float(np.clip(np.dot(point - p, e) / max(float(np.dot(e, e)), 1e-12), 0.0, 1.0))
+        cand = p + t * e
+        d = float(np.hypot(*(cand - point)))
+        if d < best_d:
+            best, best_d = cand, d
+    return best
+
+
+class StairGeometry:
+    """Tread bands of a staircase (or none, on other terrains) for foothold selection.
+
+    A foothold is safe on a tread when the foot centre is at least ``front`` + foot radius
+    past the nosing it stands behind and ``back`` + foot radius short of the next riser.
+    """
+
+    def __init__(self, terrain: Terrain, foot_radius: float, front: float, back: float) -> None:
+        self.terrain = terrain
+        self.is_stairs = terrain.kind == "stairs"
+        self.foot_radius = foot_radius
+        self.front = front
+        self.back = back
+        if self.is_stairs:
+            p = terrain.spec.params
+            self.n = int(p["num_steps"])
+            self.tread = float(p["tread"])
+            self.step = float(p["step_height"])
+            self.risers = START_X + self.tread * np.arange(self.n)
+        else:
+            self.n, self.tread, self.step = 0, 0.0, 0.0
+            self.risers = np.zeros(0)
+
+    def bands(self) -> np.ndarray:
+        """Safe x intervals (k, 2) in increasing x, the last one open-ended."""
+        r = self.foot_radius
+        lo = np.concatenate([[-np.inf], self.risers + r + self.front])
+        hi = np.concatenate([self.risers - r - self.back, [np.inf]])
+        return np.stack([lo, hi], 1)
+
+    def choose(self, nominal: float, lo: float, hi: float) -> float:
+        """The safe x nearest to ``nominal`` within [lo, hi].
+
+        Without a safe x in [lo, hi], the safe x nearest to [lo, hi] at or below ``hi`` (a
+        shorter step on a safe spot beats a long one onto a nosing).
+
+        Args:
+            nominal: preferred foothold x.
+            lo: smallest acceptable x (e.g. the current foot plus a minimum progress).
+            hi: largest acceptable x (e.g. the hip plus the forward reach).
+        """
+        if not self.is_stairs:
+            return min(max(nominal, lo), hi)
+        bands = self.bands()
+        a = np.maximum(bands[:, 0], lo)
+        b = np.minimum(bands[:, 1], hi)
+        ok = a <= b
+        if ok.any():
+            cand = np.clip(nominal, a[ok], b[ok])
+            return float(cand[np.argmin(np.abs(cand - nominal))])
+        below = bands[:, 0] <= hi
+        if not below.any():
+            return min(max(nominal, lo), hi)
+        return float(min(bands[below][-1, 1], hi))
+
+    def next_tread_limit(self, x: float, treads: int = 1) -> float:
+        """Largest safe x at most ``treads`` treads above the one under x (inf off stairs)."""
+        if not self.is_stairs:
+            return math.inf
+        bands = self.bands()
+        k = int(np.searchsorted(self.risers, x, side="right"))
+        return float(bands[min(k + treads, len(bands) - 1), 1])
+
+    def riser_ahead(self, x: float) -> float:
+        """x of the first riser strictly ahead of x (inf past the last one)."""
+        ahead = self.risers[self.risers > x]
+        return float(ahead[0]) if ahead.size else math.inf
+
+
+def window_ground(terrain: Terrain, x: np.ndarray, y: np.ndarray, half: float,
+                  samples: int = 7) -> np.ndarray:
+    """Mean ground height over ``[x − half, x + half]`` at each (x, y) (vectorised)."""
+    offsets = np.linspace(-half, half, samples)
+    xs = np.asarray(x, dtype=np.float64)[..., None] + offsets
+    ys = np.broadcast_to(np.asarray(y, dtype=np.float64)[..., None], xs.shape)
+    return terrain.ground_height(xs, ys).mean(-1)
+
+
+def max_ground_along(terrain: Terrain, start: np.ndarray, end: np.ndarray, pad: float,
+                     samples: int = 12) -> float:
+    """Highest ground under the segment start→end (xy), widened by ``pad`` in x."""
+    t = np.linspace(0.0, 1.0, samples)
+    xs = start[0] + t * (end[0] - start[0])
+    ys = start[1] + t * (end[1] - start[1])
+    xs = np.concatenate([xs, xs + pad, xs - pad])
+    ys = np.concatenate([ys, ys, ys])
+    return float(np.max(terrain.ground_height(xs, ys)))
+
+
+def height_interval(hips: np.ndarray, feet: np.ndarray, lo: float, hi: float) -> tuple[float,
+                                                                                       float]:
+    """Range of a common vertical shift dz keeping every |hip + dz − foot| within [lo, hi].
+
+    Args:
+        hips: (n, 3) hip positions at dz = 0.
+        feet: (n, 3) foot positions.
+        lo, hi: distance bounds.
+
+    Returns:
+        (dz_min, dz_max); dz_min > dz_max when no shift satisfies every leg.
+    """
+    d = hips - feet
+    horiz2 = d[:, 0] ** 2 + d[:, 1] ** 2
+    top = np.sqrt(np.maximum(hi * hi - horiz2, 0.0)) - d[:, 2]
+    bottom = np.sqrt(np.maximum(lo * lo - horiz2, 0.0)) - d[:, 2]
+    return float(np.max(bottom)), float(np.min(top))

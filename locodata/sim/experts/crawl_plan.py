@@ -1,0 +1,273 @@
+"""One crawl step's plan: foothold, CoM target, body height and pitch, swing apex.
+
+For the swinging leg the planner tries footholds on the safe part of the treads ahead (or
+around the nominal foothold off the stairs) and, for each, a grid of body poses around the
+nominal one: the CoM slid along the heading (then projected into the three stance feet's
+inset support triangle), the height and the pitch. Each pose is scored by
+
+``min(clearance, cap) − 20·reach violation − 5·missing CoM margin − small costs for leaving
+the nominal pose + a bonus for progress``
+
+where clearance covers every thigh, calf and the trunk for the stance legs, the lift-off
+point, the swing apexes and the new foothold (:mod:`locodata.sim.experts.crawl_clearance`).
+
+Example:
+    >>> import numpy as np
+    >>> from locodata import robots
+    >>> from locodata.sim.terrains import make_terrain
+    >>> robot = robots.get("aliengo")
+    >>> planner = CrawlPlanner(robot, make_terrain("stairs:0.13"), PlannerSettings())
+    >>> feet = np.array([[0.3, 0.13, 0.02], [0.3, -0.13, 0.02], [-0.2, 0.13, 0.02],
+    ...                  [-0.2, -0.13, 0.02]])
+    >>> plan = planner.plan(feet, 2, 0.0, np.array([0.05, 0.0, 0.38]), np.zeros(3), 0.0)
+    >>> bool(plan.foothold[0] > -0.2)
+    True
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from locodata.models import RobotSpec
+from locodata.sim.experts.crawl_clearance import ClearanceModel, yaw_pitch_matrices
+from locodata.sim.experts.crawl_geometry import (
+    StairGeometry,
+    height_interval,
+    max_ground_along,
+    project_into_triangle,
+    triangle_margin,
+    window_ground,
+)
+from locodata.sim.terrains import Terrain
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    """The planner's share of the crawl parameters (see :class:`CrawlParams`)."""
+
+    stride: float = 0.30
+    lead: float = 0.625
+    front_margin: float = 0.03
+    back_margin: float = 0.06
+    rear_front_margin: float | None = None
+    rear_back_margin: float | None = None
+    inset: float = 0.05
+    forward_bias: float = 0.0
+    height_factor: float = 0.92
+    reach_min: float = 0.45
+    reach_max: float = 0.90
+    clearance: float = 0.05
+    min_progress: float = 0.05
+    max_step: float = 1.6
+    pitch_window: float = 0.30
+    pitch_fraction: float = 1.0
+    search_shift: float = 0.2
+    search_height: float = 0.16
+    search_pitch: float = 15.0
+    clearance_cap: float = 0.02
+    progress_bonus: float = 0.01
+    search: bool = True
+    max_reach: float = 0.45
+    max_ahead: float = 0.3
+    max_treads: int = 1
+    snap_forward: bool = False
+    lift: float = 0.03
+    reach_swing: float = 0.28
+
+
+@dataclass
+class StepPlan:
+    """The plan of one leg step (world frame)."""
+
+    foothold: np.ndarray
+    com: np.ndarray
+    z: float
+    pitch: float
+    apex: float
+    score: float
+    terms: dict[str, float] | None = None
+
+
+def swing_waypoints(terrain: Terrain, stairs: StairGeometry, start: np.ndarray,
+                    end: np.ndarray, radius: float, clearance: float, lift: float,
+                    overshoot: float, extra: float = 0.0) -> np.ndarray:
+    """World waypoints of a swing: lift-off, lifted, [before the riser], above the foothold,
+    below the foothold (the descent continues until contact).
+
+    The foot first rises by ``lift``; if a riser stands between lift-off and foothold it then
+    climbs diagonally to a point just short of that riser at the apex, so it never has to fold
+    the leg right under the hip; the apex clears the highest ground ahead of the foot by
+    ``clearance`` (+ ``extra`` after early contacts).
+    """
+    lifted = np.array([start[0], start[1], start[2] + lift + extra])
+    riser = stairs.riser_ahead(float(start[0]) + radius) if stairs.is_stairs else math.inf
+    points = [start, lifted]
+    if riser < end[0]:
+        x_pre = max(riser - radius - 0.02, float(start[0]))
+        t = (x_pre - start[0]) / max(end[0] - start[0], 1e-9)
+        pre = start[:2] + t * (end[:2] - start[:2])
+        ground = max_ground_along(terrain, np.array([x_pre, pre[1]]), end, radius + 0.01)
+        apex = max(ground + radius + clearance + extra, lifted[2])
+        points.append(np.array([pre[0], pre[1], apex]))
+    else:
+        ground = max_ground_along(terrain, start, end, radius + 0.01)
+        apex = max(ground + radius + clearance + extra, lifted[2])
+    points.append(np.array([end[0], end[1], apex]))
+    points.append(np.array([end[0], end[1], end[2] - overshoot]))
+    return np.array(points)
+
+
+class CrawlPlanner:
+    """Plans crawl steps for one robot on one terrain (see the module docstring)."""
+
+    def __init__(self, robot: RobotSpec, terrain: Terrain, settings: PlannerSettings) -> None:
+        s = settings
+        self.s = s
+        self.terrain = terrain
+        self.leg = float(robot.leg_length)
+        self.radius = float(robot.foot_radius)
+        self.h0 = float(robot.nominal_height - robot.foot_radius)
+        self.model = ClearanceModel(robot, terrain, reach=(s.reach_min, s.reach_max))
+        self.stairs = StairGeometry(terrain, self.radius, s.front_margin, s.back_margin)
+        rear = (s.front_margin if s.rear_front_margin is None else s.rear_front_margin,
+                s.back_margin if s.rear_back_margin is None else s.rear_back_margin)
+        self.rear_stairs = StairGeometry(terrain, self.radius, *rear)
+        self.hip = np.asarray(robot.hip_offsets, dtype=np.float64)
+        self.nominal_y = self.model.thigh_body[:, 1]
+        k = 1.0 if s.search else 0.0
+        n = (5, 7, 5) if s.search else (1, 1, 1)
+        self.dx = k * self.leg * np.linspace(-s.search_shift, s.search_shift, n[0])
+        self.dz = k * self.leg * np.linspace(-s.search_height, s.search_height, n[1])
+        self.dpitch = k * np.radians(np.linspace(-s.search_pitch, s.search_pitch, n[2]))
+        zz, pp = np.meshgrid(self.dz, self.dpitch, indexing="ij")
+        self._zz, self._pp = zz.ravel(), pp.ravel()
+
+    # ------------------------------------------------------------------------- footholds
+    def foothold_candidates(self, nominal: float, current: float, hip: float,
+                            leg: int = 0) -> np.ndarray:
+        """Foothold x candidates for a foot at ``current`` whose nominal target is ``nominal``.
+
+        Without the search, the single safe x nearest to the nominal one, at most
+        ``max_reach`` leg lengths ahead of the hip.
+        """
+        s = self.s
+        stairs = self.stairs if leg < 2 else self.rear_stairs
+        one_tread = stairs.next_tread_limit(current, s.max_treads)
+        if not s.search:
+            lo = current + s.min_progress
+            hi = min(hip + s.max_reach * self.leg, one_tread)
+            if s.snap_forward:
+                lo, hi = max(lo, nominal), one_tread
+            return np.array([stairs.choose(nominal, lo, hi)])
+        lo = current + s.min_progress
+        hi = min(current + s.max_step * s.stride, one_tread)
+        nominal = min(max(nominal, lo), hi)
+        if not stairs.is_stairs:
+            return np.unique(np.clip(nominal + np.array([-0.1, 0.0, 0.1]) * s.stride, lo, hi))
+        out = []
+        for a, b in stairs.bands():
+            a, b = max(a, lo), min(b, hi)
+            if a > b:
+                continue
+            out += [a, b, 0.5 * (a + b), min(max(nominal, a), b)]
+        if not out:
+            bands = stairs.bands()
+            behind = bands[bands[:, 0] <= hi]
+            out = [min(behind[-1, 1], hi)] if len(behind) else [nominal]
+        return np.unique(np.round(out, 4))
+
+    def terrain_pitch(self, base_xy: np.ndarray, heading: float) -> float:
+        """Nose-up slope between ground windows under the front and rear hips."""
+        if self.terrain.kind == "flat":
+            return 0.0
+        c, s = math.cos(heading), math.sin(heading)
+        front, rear = float(self.hip[:2, 0].mean()), float(self.hip[2:, 0].mean())
+        xs = base_xy[0] + c * np.array([front, rear])
+        ys = base_xy[1] + s * np.array([front, rear])
+        g = window_ground(self.terrain, xs, ys, 0.5 * self.s.pitch_window)
+        return self.s.pitch_fraction * math.atan2(float(g[0] - g[1]), front - rear)
+
+    def _reach_shift(self, base_xy: np.ndarray, z: float, pitch: float, heading: float,
+                     feet: np.ndarray) -> float:
+        """Vertical shift keeping every hip-foot distance within the reach bounds."""
+        rot = yaw_pitch_matrices(heading, np.array([pitch]))[0]
+        hips = np.array([base_xy[0], base_xy[1], z]) + self.model.thigh_body @ rot.T
+        lo, hi = height_interval(hips, feet, *self.model.reach)
+        return min(max(0.0, lo), hi) if lo <= hi else 0.5 * (lo + hi)
+
+    # ------------------------------------------------------------------------------ plan
+    def plan(self, anchors: np.ndarray, leg: int, heading: float, base_now: np.ndarray,
+             com_offset: np.ndarray, centre_line: float) -> StepPlan:
+        """Plan the step of ``leg`` with the others standing on ``anchors`` (4, 3).
+
+        Args:
+            anchors: (4, 3) current foot positions (the swing leg's is its lift-off).
+            leg: the swinging leg.
+            heading: walking direction (yaw).
+            base_now: current trunk reference (the nominal foothold is relative to its hip).
+            com_offset: CoM minus trunk centre (world).
+            centre_line: lateral coordinate (across the heading) of the feet's centre line.
+        """
+        s = self.s
+        h = np.array([math.cos(heading), math.sin(heading)])
+        across = np.array([-h[1], h[0]])
+        others = [i for i in range(4) if i != leg]
+        support = anchors[others, :2]
+        current = anchors[leg]
+        hip_x = float(base_now[:2] @ h) + float(self.hip[leg, 0])
+        nominal = hip_x + s.lead * s.stride
+        along_now = float(current[:2] @ h)
+        y_foot = centre_line + float(self.nominal_y[leg])
+        best: StepPlan | None = None
+        for x in self.foothold_candidates(nominal, along_now, hip_x, leg):
+            xy = x * h + y_foot * across
+            ground = float(self.terrain.ground_height(xy[0], xy[1]))
+            foothold = np.array([xy[0], xy[1], ground + self.radius])
+            after = anchors.copy()
+            after[leg] = foothold
+            centre = after[:, :2].mean(0) + s.forward_bias * h
+            path = swing_waypoints(self.terrain, self.stairs, current, foothold, self.radius,
+                                   s.clearance, s.lift, 0.0)
+            pitch0 = self.terrain_pitch(centre - com_offset[:2], heading)
+            # height above the feet's mean, carried along the slope to the body's position
+            behind = float((centre - com_offset[:2] - after[:, :2].mean(0)) @ h)
+            z0 = (float(after[:, 2].mean()) + s.height_factor * self.h0
+                  + math.tan(pitch0) * behind)
+            if not s.search:
+                z0 += self._reach_shift(centre - com_offset[:2], z0, pitch0, heading, after)
+            coms = np.array([project_into_triangle(centre + d * h, support, s.inset)
+                             for d in self.dx])
+            margins = np.array([triangle_margin(c, support) for c in coms])
+            n_pose = self._zz.size
+            base = np.empty((self.dx.size * n_pose, 3))
+            base[:, :2] = np.repeat(coms - com_offset[:2], n_pose, 0)
+            base[:, 2] = z0 + np.tile(self._zz, self.dx.size)
+            pitch = pitch0 + np.tile(self._pp, self.dx.size)
+            rot = yaw_pitch_matrices(heading, pitch)
+            feet = np.concatenate([after, path[:-1]])
+            legs = np.array([0, 1, 2, 3] + [leg] * (len(path) - 1))
+            lows = np.full(len(feet), self.model.reach[0])
+            lows[5:] = s.reach_swing * self.leg
+            gap, violation = self.model.evaluate(base, rot, feet, legs, heading, lows)
+            shift = np.linalg.norm(coms - centre, axis=1)
+            hips = base[:, None, :] + np.einsum("cij,lj->cli", rot, self.model.thigh_body)
+            ahead = (after[None, :, :2] - hips[:, :, :2]) @ h
+            overreach = np.maximum(ahead - s.max_ahead * self.leg, 0.0).sum(1)
+            score = (np.minimum(gap, s.clearance_cap) - 20.0 * violation - overreach
+                     - 5.0 * np.maximum(0.8 * s.inset - np.repeat(margins, n_pose), 0.0)
+                     - 0.01 * np.repeat(shift, n_pose) / 0.1
+                     - 0.02 * np.abs(base[:, 2] - z0) / 0.1
+                     - 0.02 * np.abs(pitch - pitch0) / 0.1
+                     + s.progress_bonus * min(x - along_now, s.stride) / 0.1)
+            i = int(np.argmax(score))
+            if best is None or score[i] > best.score:
+                terms = {"gap": float(gap[i]), "reach": float(violation[i]),
+                         "margin": float(margins[i // n_pose]), "ahead": float(overreach[i])}
+                best = StepPlan(foothold=foothold, com=coms[i // n_pose], z=float(base[i, 2]),
+                                pitch=float(pitch[i]), apex=float(path[-2, 2]),
+                                score=float(score[i]), terms=terms)
+        assert best is not None
+        return best

@@ -1,0 +1,393 @@
+"""The built-in ``stairs`` expert: a statically stable crawl with privileged terrain height.
+
+One leg moves at a time, in the order RL, FL, RR, FR (the seed picks which comes first).
+Each leg step is plan → shift → settle → swing → load:
+
+- **plan**: the foothold is ``lead · stride`` ahead of the leg's hip in the trunk reference,
+  snapped forward into the safe band of a tread (clear of the nosing behind and of the next
+  riser, see :class:`~locodata.sim.experts.crawl_geometry.StairGeometry`). The body target
+  puts the CoM at the centre of the four footholds projected into the other three feet's
+  support triangle inset by ``inset``; its pitch is the terrain slope between averaging
+  windows under the front and rear hips; its height is the mean foothold plus
+  ``height_factor · h0``, clamped so every hip-foot distance stays within the reach bounds.
+- **shift**: minimum-jerk move of the body reference, with a duration that keeps the ZMP
+  inside ``zmp_fraction`` of the inset.
+- **settle**: lift only once the measured CoM margin, the body speed and the load on the
+  three stance feet say the robot stands on them.
+- **swing** (world frame): lift vertically above the highest ground under the path, move
+  across, descend below the foothold until contact. An early contact raises the apex and
+  retries.
+- **load**: hold the new foothold for ``load_time`` before the next leg.
+
+Stance is kinematic (world anchors by IK from the body reference) plus the ``-Jᵀf``
+feed-forward of :func:`~locodata.sim.experts.crawl_stance.stance_forces`. All per-leg work
+is vectorised numpy over four legs.
+
+Example:
+    >>> from locodata.sim import LocoEnv, make_expert
+    >>> env = LocoEnv("aliengo", "stairs:0.13", episode_seconds=1.0)
+    >>> expert = make_expert("stairs", env.robot, env.terrain)
+    >>> obs, info = env.reset(seed=0); expert.reset(env.robot, env.terrain, seed=0)
+    >>> action = expert.act(obs, info["privileged"])
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
+
+import numpy as np
+
+from locodata.models import RobotSpec
+from locodata.sim.experts import register_expert
+from locodata.sim.experts.base import Expert
+from locodata.sim.experts.crawl_geometry import (
+    MassModel,
+    quat_to_matrix,
+    triangle_margin,
+    yaw_pitch_matrix,
+)
+from locodata.sim.experts.crawl_plan import (
+    CrawlPlanner,
+    PlannerSettings,
+    StepPlan,
+    swing_waypoints,
+)
+from locodata.sim.experts.crawl_stance import GRAVITY, stance_forces
+from locodata.sim.experts.kinematics import LegKinematics
+from locodata.sim.model import CONTROL_DT
+from locodata.sim.terrains import Terrain, make_terrain
+
+#: Leg order of the crawl (indices into FL, FR, RL, RR).
+CRAWL_ORDER = (2, 0, 3, 1)
+SHIFT, SETTLE, SWING, LOAD = "shift", "settle", "swing", "load"
+
+
+@dataclass(frozen=True)
+class CrawlParams(PlannerSettings):
+    """Tunable constants of the crawl (lengths in metres, times in seconds).
+
+    The planner's fields (stride, lead, margins, inset, reach, search grids, ...) are those of
+    :class:`~locodata.sim.experts.crawl_plan.PlannerSettings`; the others:
+
+    Attributes:
+        zmp_fraction: ZMP excursion allowed during a shift, as a fraction of ``inset``.
+        min_shift_time: shortest shift.
+        settle_margin: CoM margin needed before lifting, as a fraction of ``inset``.
+        settle_speed: body speed below which the robot counts as settled.
+        settle_timeout: lift anyway after settling this long.
+        lift_speed, move_speed: swing speeds (scaled by √(L/0.44)).
+        overshoot: how far below the foothold the swing keeps descending.
+        retry_raise: extra apex after an early contact; ``max_retries`` of them.
+        load_time: hold after touchdown.
+        abort_margin: CoM margin below which a swing is aborted (foot put straight down).
+        touch_radius: a contact this close to the foothold (xy) counts as touchdown.
+        com_gain: integral gain (1/s) pulling the measured CoM onto its reference.
+        com_correction: largest integral correction of the CoM reference.
+        damping_v, damping_w: stance feed-forward damping rates.
+        skip_infeasible: when the next leg's plan scores below ``feasible_score``, try the
+            following legs of the order RL, FL, RR, FR (at most two skipped).
+    """
+
+    zmp_fraction: float = 0.7
+    min_shift_time: float = 0.3
+    settle_margin: float = 0.6
+    settle_speed: float = 0.08
+    settle_timeout: float = 1.5
+    lift_speed: float = 0.6
+    move_speed: float = 0.8
+    overshoot: float = 0.06
+    retry_raise: float = 0.03
+    max_retries: int = 3
+    load_time: float = 0.06
+    abort_margin: float = -0.01
+    touch_radius: float = 0.04
+    com_gain: float = 2.0
+    com_correction: float = 0.05
+    damping_v: float = 4.0
+    damping_w: float = 4.0
+    skip_infeasible: bool = True
+    feasible_score: float = 0.0
+
+
+def _min_jerk(s: float) -> float:
+    s = min(max(s, 0.0), 1.0)
+    return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
+
+
+def _min_jerk_rate(s: float) -> float:
+    s = min(max(s, 0.0), 1.0)
+    return 30.0 * s * s * (1.0 - s) ** 2
+
+
+class StairsExpert(Expert):
+    """Statically stable crawl for stairs (and slopes or flat ground) with privileged heights.
+
+    Args:
+        robot: the robot to control.
+        terrain: the terrain (its true ground height guides footholds, pitch and swing).
+        **params: overrides of :class:`CrawlParams` fields.
+    """
+
+    name = "stairs"
+
+    def __init__(self, robot: RobotSpec, terrain: Terrain | str | None = None,
+                 **params: Any) -> None:
+        self.params = replace(CrawlParams(), **params)
+        self.reset(robot, make_terrain(terrain or "flat"))
+
+    def describe(self) -> dict[str, Any]:
+        return {"name": self.name, "gait": "crawl", "order": "RL,FL,RR,FR",
+                **{k: v for k, v in asdict(self.params).items()}}
+
+    # ------------------------------------------------------------------------------ reset
+    def reset(self, robot: RobotSpec, terrain: Terrain, seed: int | None = None) -> None:
+        p = self.params
+        self.robot = robot
+        self.terrain = make_terrain(terrain)
+        self.legs = LegKinematics(robot)
+        self.mass_model = MassModel(robot, self.legs)
+        self.leg = float(robot.leg_length)
+        self.mass = float(robot.mass)
+        self.radius = float(robot.foot_radius)
+        self.h0 = float(robot.nominal_height - robot.foot_radius)
+        self.kp = np.asarray(robot.kp, dtype=np.float64).reshape(4, 3)
+        self.q_default = np.asarray(robot.default_joint_pos, dtype=np.float64)
+        self.inv_scale = 1.0 / float(robot.action_scale)
+        settings = {f.name: getattr(p, f.name) for f in fields(PlannerSettings)}
+        self.planner = CrawlPlanner(robot, self.terrain, PlannerSettings(**settings))
+        self.plan: StepPlan | None = None
+        self.speed_scale = math.sqrt(self.leg / 0.44)
+        bl, bw = float(robot.base_length), float(robot.base_width)
+        th = max(0.08, 0.45 * bw + 0.03)
+        self.inertia = self.mass / 12.0 * np.array([bw**2 + th**2, bl**2 + th**2, bl**2 + bw**2])
+        self.touch_force = 0.10 * self.mass * GRAVITY / 4.0
+        self.loaded_force = 0.10 * self.mass * GRAVITY / 4.0
+        rng = np.random.default_rng([0 if seed is None else int(seed), 0x57A1])
+        self.k = int(rng.integers(0, 4))
+        self.t = 0.0
+        self.phase = ""
+        self.in_swing = np.zeros(4, dtype=bool)
+        self.swing_leg = CRAWL_ORDER[self.k]
+        self.com_correction = np.zeros(2)
+        self._initialized = False
+
+    def _initialize(self, base: np.ndarray, rot: np.ndarray, feet: np.ndarray) -> None:
+        self.anchor = feet.copy()
+        self.ref_pos = base.copy()
+        self.ref_vel = np.zeros(3)
+        self.yaw = math.atan2(rot[1, 0], rot[0, 0])
+        self.ref_pitch = math.asin(max(-1.0, min(1.0, rot[2, 0])))
+        self.heading = 0.0 if self.terrain.goal_x is not None else self.yaw
+        self._initialized = True
+        self._plan()
+
+    # -------------------------------------------------------------------------------- act
+    def act(self, observation: dict[str, np.ndarray],
+            privileged: dict[str, np.ndarray]) -> np.ndarray:
+        dt = CONTROL_DT
+        q = np.asarray(observation["joint_pos"], dtype=np.float64).reshape(4, 3)
+        rot = quat_to_matrix(privileged["base_quat"])
+        base = np.asarray(privileged["base_pos"], dtype=np.float64)
+        v_world = rot @ np.asarray(privileged["base_lin_vel"], dtype=np.float64)
+        omega = rot @ np.asarray(observation["base_ang_vel"], dtype=np.float64)
+        feet = np.asarray(privileged["foot_pos"], dtype=np.float64).reshape(4, 3)
+        force = np.asarray(privileged["foot_force"], dtype=np.float64)
+        self._feet, self._force, self._base, self._rot, self._v = feet, force, base, rot, v_world
+        if not self._initialized:
+            self._q_des = q.copy()
+        self._com = base + rot @ self.mass_model.body_offset(q)
+        self._com_offset = rot @ self.mass_model.body_offset(self._q_des)
+        if not self._initialized:
+            self._initialize(base, rot, feet)
+        stance = ~self.in_swing
+        self._advance(dt)
+        self.t += dt
+        if self.phase:
+            (c0, _), (c1, _) = self.shift_from, self.shift_to
+            w = _min_jerk((self.t - self.shift_t0) / self.shift_T)
+            error = c0[:2] + w * (c1[:2] - c0[:2]) - self._com[:2]
+            lim = self.params.com_correction
+            self.com_correction = np.clip(self.com_correction
+                                          + self.params.com_gain * dt * error, -lim, lim)
+
+        p_ref, pitch_ref = self._reference(self.t + dt)
+        rot_ref = yaw_pitch_matrix(self.yaw, pitch_ref)
+        p_pred = base + v_world * dt
+        stance_body = (self.anchor - p_ref) @ rot_ref
+        feet_body = stance_body
+        if self.in_swing.any():
+            swing_body = (self._swing_point(self.t + dt) - p_pred) @ rot
+            feet_body = np.where(self.in_swing[:, None], swing_body, stance_body)
+        q_target = self.legs.inverse(feet_body)
+        self._q_des = q_target.copy()
+        f_world = stance_forces(feet, stance, self._com, self.mass, v_world, self.ref_vel,
+                                omega, self.inertia, c_v=self.params.damping_v,
+                                c_w=self.params.damping_w)
+        f_body = f_world @ rot
+        tau = -np.einsum("lij,li->lj", self.legs.jacobian(q), f_body)
+        q_target += tau / self.kp
+        return (q_target.reshape(12) - self.q_default) * self.inv_scale
+
+    # -------------------------------------------------------------------------- phases
+    def _advance(self, dt: float) -> None:
+        p = self.params
+        t = self.t + dt
+        if self.phase == SHIFT and t >= self.shift_t0 + self.shift_T:
+            self.phase, self.phase_t0 = SETTLE, t
+        if self.phase == SETTLE and (self._settled() or t - self.phase_t0 > p.settle_timeout):
+            self._start_swing(t)
+        if self.phase == SWING:
+            self._check_swing(t)
+        if self.phase == LOAD and t - self.phase_t0 >= p.load_time:
+            if not self.repeat:
+                self.k = (self.k + 1) % 4
+            self._plan()
+
+    def _settled(self) -> bool:
+        p = self.params
+        leg = self.swing_leg
+        others = [i for i in range(4) if i != leg]
+        margin = triangle_margin(self._com[:2], self._feet[others, :2])
+        speed = float(np.hypot(self._v[0], self._v[1]))
+        loaded = bool(np.all(self._force[others] > self.loaded_force))
+        return margin >= p.settle_margin * p.inset and speed < p.settle_speed and loaded
+
+    # ---------------------------------------------------------------------------- plan
+    def _plan(self) -> None:
+        p_now, pitch_now = self._reference(self.t)
+        offset = self._com_offset
+        com_now = np.array([p_now[0] + offset[0] - self.com_correction[0],
+                            p_now[1] + offset[1] - self.com_correction[1], p_now[2]])
+        across = np.array([-math.sin(self.heading), math.cos(self.heading)])
+        centre_line = float(self.anchor[:, :2].mean(0) @ across)
+        plan, leg = self._choose_leg(p_now, pitch_now, offset, centre_line)
+        self.swing_leg = leg
+        self.plan = plan
+        self.foothold = plan.foothold
+        self.foothold_apex = plan.apex
+        target = np.array([plan.com[0], plan.com[1], plan.z])
+        distance = float(np.hypot(*(plan.com - self._com[:2])))
+        self._start_shift(target, plan.pitch, com_now, pitch_now, distance)
+        self.retries = 0
+        self.repeat = False
+
+    def _choose_leg(self, p_now: np.ndarray, pitch_now: float, offset: np.ndarray,
+                    centre_line: float) -> tuple[StepPlan, int]:
+        """The next leg of the crawl order whose step plan is feasible (score at least
+        ``feasible_score``; with ``skip_infeasible`` the order may skip up to two legs), else
+        the best-scoring one of those tried."""
+        best = None
+        tries = 3 if self.params.skip_infeasible else 1
+        for skip in range(tries):
+            k = (self.k + skip) % 4
+            leg = CRAWL_ORDER[k]
+            plan = self.planner.plan(self.anchor, leg, self.heading, p_now, offset,
+                                     centre_line)
+            if best is None or plan.score > best[0].score:
+                best = (plan, leg, k)
+            if plan.score >= self.params.feasible_score:
+                break
+        plan, leg, self.k = best
+        return plan, leg
+
+    def _start_shift(self, target: np.ndarray, pitch: float, p_now: np.ndarray,
+                     pitch_now: float, distance: float) -> None:
+        p = self.params
+        h = max(float(target[2] - self.foothold[2]), 0.5 * self.h0)
+        zmp = max(p.zmp_fraction * p.inset, 1e-3)
+        duration = math.sqrt(5.77 * max(distance, 1e-3) * h / (GRAVITY * zmp))
+        duration = max(duration, p.min_shift_time, abs(pitch - pitch_now) / 0.5,
+                       float(abs(target[2] - p_now[2])) / 0.15)
+        self.shift_from = (p_now.copy(), pitch_now)
+        self.shift_to = (target, pitch)
+        self.shift_t0 = self.t
+        self.shift_T = duration
+        self.phase = SHIFT
+
+    def _reference(self, t: float) -> tuple[np.ndarray, float]:
+        """Trunk reference (position, pitch) at time t: the shift interpolates the CoM."""
+        if self.phase == "":
+            return self.ref_pos, self.ref_pitch
+        (c0, a0), (c1, a1) = self.shift_from, self.shift_to
+        s = (t - self.shift_t0) / self.shift_T
+        w = _min_jerk(s)
+        self.ref_vel = (c1 - c0) * (_min_jerk_rate(s) / self.shift_T)
+        ref = c0 + w * (c1 - c0)
+        ref[:2] += self.com_correction - self._com_offset[:2]
+        return ref, a0 + w * (a1 - a0)
+
+    # --------------------------------------------------------------------------- swing
+    def _start_swing(self, t: float, extra: float = 0.0) -> None:
+        p = self.params
+        leg = self.swing_leg
+        start = self._feet[leg].copy()
+        pts = swing_waypoints(self.terrain, self.planner.stairs, start, self.foothold,
+                              self.radius, p.clearance, p.lift, p.overshoot, extra)
+        v_up = p.lift_speed * self.speed_scale
+        v_move = p.move_speed * self.speed_scale
+        seg = np.diff(pts, axis=0)
+        horizontal = np.hypot(seg[:, 0], seg[:, 1])
+        durations = np.maximum(np.maximum(horizontal / v_move, np.abs(seg[:, 2]) / v_up), 0.06)
+        self.swing_points = pts
+        self.swing_times = t + np.concatenate([[0.0], np.cumsum(durations)])
+        self.swing_extra = extra
+        self.in_swing[:] = False
+        self.in_swing[leg] = True
+        self.phase, self.phase_t0 = SWING, t
+
+    def _swing_point(self, t: float) -> np.ndarray:
+        times, pts = self.swing_times, self.swing_points
+        i = int(np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(pts) - 2))
+        s = (t - times[i]) / max(times[i + 1] - times[i], 1e-6)
+        return pts[i] + _min_jerk(s) * (pts[i + 1] - pts[i])
+
+    def _check_swing(self, t: float) -> None:
+        p = self.params
+        leg = self.swing_leg
+        times = self.swing_times
+        above = times[-2]
+        mid_move = 0.5 * (times[1] + above)
+        foot = self._feet[leg]
+        touching = self._force[leg] > self.touch_force
+        near = (float(np.hypot(*(foot[:2] - self.foothold[:2]))) < p.touch_radius
+                and foot[2] < self.foothold[2] + 0.5 * self.radius)
+        if touching and (t >= above or near):
+            self._touchdown(t)
+            return
+        if not self.repeat and t < mid_move:
+            others = [i for i in range(4) if i != leg]
+            if triangle_margin(self._com[:2], self._feet[others, :2]) < p.abort_margin:
+                self._abort_swing(t)
+                return
+        lifted = foot[2] > self.swing_points[0, 2] + 0.01
+        if touching and lifted and t < above and self.retries < p.max_retries:
+            self.retries += 1
+            self._start_swing(t, self.swing_extra + p.retry_raise)
+            return
+        if t >= times[-1] + 0.3:
+            self._touchdown(t)
+
+    def _abort_swing(self, t: float) -> None:
+        """The CoM left the support triangle: put the foot straight down, then replan it."""
+        p = self.params
+        leg = self.swing_leg
+        here = self._swing_point(t)
+        ground = float(self.terrain.ground_height(here[0], here[1])) + self.radius
+        bottom = ground - p.overshoot
+        self.swing_points = np.array([here, here, here, [here[0], here[1], bottom]])
+        duration = max(0.08, (here[2] - bottom) / (p.lift_speed * self.speed_scale))
+        self.swing_times = np.array([t - 2e-3, t - 1e-3, t, t + duration])
+        self.foothold = np.array([here[0], here[1], ground])
+        self.repeat = True
+        self.swing_leg = leg
+
+    def _touchdown(self, t: float) -> None:
+        self.in_swing[:] = False
+        self.anchor[self.swing_leg] = self._feet[self.swing_leg]
+
+        self.phase, self.phase_t0 = LOAD, t
+
+
+register_expert("stairs", StairsExpert)

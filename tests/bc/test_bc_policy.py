@@ -1,0 +1,119 @@
+"""Policy: raw signals in, action out; its observation equals the loader's, its state is exact."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from locodata.bc import ObservationBuilder, Policy, load_model
+
+import locodata
+from locodata import robots
+from locodata.errors import LocoDataError
+from locodata.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
+from locodata.layouts import get_layout
+
+SIGNALS = ("joint_pos", "joint_vel", "projected_gravity", "base_ang_vel", "command")
+
+
+def first_episode(ds):
+    row = int(np.argmax(ds.lengths))
+    ep = ds.episode(int(ds.episode_indices[row]))
+    return row, ep, robots.get(str(ds.robot_ids[row]))
+
+
+@pytest.mark.parametrize("layout_name", ["groq57", "groq57_rel", "groq57_robot"])
+def test_online_observation_equals_the_loaders(syn_ds, layout_name):
+    layout = get_layout(layout_name)
+    row, ep, spec = first_episode(syn_ds)
+    loader = locodata.Loader(syn_ds, layout=layout, batch_size=1, normalize=False)
+    want = loader.episodes_batch(np.array([row])).obs[0]
+    widths = layout.widths({**REQUIRED_FEATURES, **OPTIONAL_FEATURES})
+    builder = ObservationBuilder(layout, widths, robot=spec)
+    got = []
+    for t in range(len(ep["action"])):
+        got.append(builder.build({k: ep[k][t] for k in SIGNALS})[0])
+        builder.record_action(ep["action"][t][None])
+    np.testing.assert_allclose(np.stack(got), want, atol=1e-6)
+
+
+def test_step_equals_the_trained_model_on_an_episode(syn_ds, trained_run):
+    row, ep, _ = first_episode(syn_ds)
+    loader = locodata.Loader(syn_ds, batch_size=1, normalize=False)
+    raw = loader.episodes_batch(np.array([row])).obs[0]
+    model, _, mean, std = load_model(trained_run)
+    with torch.no_grad():
+        want = model(((torch.from_numpy(raw) - mean) / std)[None])[0].numpy()
+    policy = Policy.load(trained_run)
+    policy.reset()
+    got = np.stack([policy.step(v) for v in raw])
+    np.testing.assert_allclose(got, want, atol=1e-5)
+
+
+def test_dict_input_feeds_back_its_own_actions(syn_ds, trained_run):
+    _, ep, _ = first_episode(syn_ds)
+    a, b = Policy.load(trained_run), Policy.load(trained_run)
+    a.reset()
+    b.reset()
+    prev = [np.zeros(12, np.float32), np.zeros(12, np.float32)]
+    for t in range(60):
+        act = a.step({k: ep[k][t] for k in SIGNALS})
+        vec = np.concatenate([ep["joint_pos"][t], ep["joint_vel"][t], prev[0], prev[1],
+                              ep["projected_gravity"][t], ep["base_ang_vel"][t], ep["command"][t]])
+        np.testing.assert_allclose(act, b.step(vec), atol=1e-6)
+        prev = [act, prev[0]]
+        assert act.shape == (12,) and act.dtype == np.float32
+
+
+def test_batched_envs_with_partial_reset_equal_single_envs(syn_ds, trained_run):
+    _, ep, _ = first_episode(syn_ds)
+    many = Policy.load(trained_run, num_envs=3)
+    singles = [Policy.load(trained_run) for _ in range(3)]
+    many.reset()
+    for p in singles:
+        p.reset()
+    rng = np.random.default_rng(0)
+    for t in range(40):
+        if t == 25:
+            many.reset([1])
+            singles[1].reset()
+        obs = {k: np.stack([ep[k][t] + 0.01 * i for i in range(3)]) for k in SIGNALS}
+        obs["command"] = obs["command"] + rng.normal(0, 0.1, (3, 3)).astype(np.float32)
+        out = many.step(obs)
+        assert out.shape == (3, 12)
+        for i, p in enumerate(singles):
+            np.testing.assert_allclose(out[i], p.step({k: v[i] for k, v in obs.items()}),
+                                       atol=1e-5)
+
+
+def test_interface_description(trained_run):
+    policy = Policy.load(trained_run)
+    assert policy.obs_dim == 57 and policy.action_dim == 12
+    assert policy.action_names[0] == "FL_abduction" and len(policy.obs_names) == 57
+    assert policy.layout.name == "groq57"
+
+
+def test_bad_inputs(trained_run, syn_ds):
+    _, ep, _ = first_episode(syn_ds)
+    policy = Policy.load(trained_run)
+    obs = {k: ep[k][0] for k in SIGNALS}
+    with pytest.raises(LocoDataError, match=r"obs_raw\['joint_pos'\] has shape \(11,\)"):
+        policy.step({**obs, "joint_pos": obs["joint_pos"][:11]})
+    with pytest.raises(LocoDataError, match="lacks 'command'"):
+        policy.step({k: v for k, v in obs.items() if k != "command"})
+    with pytest.raises(LocoDataError, match=r"shape \(56,\), expected \(57,\)"):
+        policy.step(np.zeros(56, np.float32))
+    with pytest.raises(LocoDataError, match="unknown backend"):
+        Policy.load(trained_run, backend="tf")
+    with pytest.raises(LocoDataError, match="not a locodata training run"):
+        Policy.load(syn_ds.uri)
+    batched = Policy.load(trained_run, num_envs=2)
+    with pytest.raises(LocoDataError, match=r"expected \(2, 12\)"):
+        batched.step(obs)
+
+
+def test_robot_layouts_need_the_robot():
+    layout = get_layout("groq57_robot")
+    widths = layout.widths({**REQUIRED_FEATURES, **OPTIONAL_FEATURES})
+    with pytest.raises(LocoDataError, match="needs the robot"):
+        ObservationBuilder(layout, widths)

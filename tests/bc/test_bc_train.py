@@ -1,0 +1,176 @@
+"""Training: it learns, follows the paper's schedule, resumes exactly and rejects bad input."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from bc_helpers import SMALL_MODEL
+from locodata.bc import TrainConfig, Trainer, train
+from locodata.bc import checkpoint as ck
+
+import locodata
+from locodata.errors import LocoDataError, SelectionError
+from locodata.layouts import Layout, Term, register_layout
+
+
+def cfg(ds, out, **kw):
+    base = dict(data=str(ds.uri), out=str(out), steps=4, batch=8, warmup=2, model=SMALL_MODEL,
+                save_every=2, log_every=1)
+    return TrainConfig(**{**base, **kw})
+
+
+def test_learns_and_beats_the_mean_action_baseline(syn_ds, tmp_path):
+    rep = train(cfg(syn_ds, tmp_path / "r", steps=30, batch=16, warmup=5, val_fraction=0.25))
+    assert rep.loss_last < rep.loss_first
+    assert rep.val_action_mse is not None and rep.val_baseline_mse is not None
+    assert rep.val_action_mse < rep.val_baseline_mse / 5, (rep.val_action_mse,
+                                                            rep.val_baseline_mse)
+    saved = json.loads((tmp_path / "r" / ck.REPORT_NAME).read_text())
+    assert saved["val_action_mse"] == pytest.approx(rep.val_action_mse)
+
+
+def test_run_directory_contents(trained_run):
+    names = {p.name for p in trained_run.iterdir()}
+    assert {ck.CONFIG_NAME, ck.LAYOUT_NAME, ck.STATS_NAME, ck.WEIGHTS_NAME, ck.OPTIMIZER_NAME,
+            ck.TRAINER_NAME, ck.METRICS_NAME, ck.REPORT_NAME} <= names
+    config = json.loads((trained_run / ck.CONFIG_NAME).read_text())
+    assert config["layout"]["name"] == "groq57" and config["model"]["obs_dim"] == 57
+    assert config["train"]["tbptt"] == 20 and config["train"]["window"] == 100
+    weights, _ = ck.load_tensors(trained_run / ck.WEIGHTS_NAME)
+    assert weights["obs_std"].shape == (57,) and "loss.log_sigma" in weights
+    lines = (trained_run / ck.METRICS_NAME).read_text().splitlines()
+    assert [json.loads(x)["epoch"] for x in lines] == [2, 4]  # log_every=2
+
+
+def test_frames_and_updates_follow_the_sampled_batches(syn_ds, tmp_path):
+    c = cfg(syn_ds, tmp_path / "r", steps=3, batch=5)
+    trainer = Trainer(c)
+    rep = trainer.fit()
+    frames = updates = 0
+    for epoch in range(3):
+        b = trainer.loader.sample(np.random.default_rng([c.seed, epoch, 0]))
+        frames += int(b.mask.sum())
+        updates += -(-int(b.lengths.max()) // c.tbptt)
+    assert (rep.frames, rep.updates) == (frames, updates)
+
+
+def test_warmup_resets_the_state_after_every_update(syn_ds, tmp_path):
+    trainer = Trainer(cfg(syn_ds, tmp_path / "r", steps=4, warmup=2))
+    seen: list[tuple[int, bool]] = []
+    original = trainer.model.forward_chunk
+
+    def spy(obs, state, reset=None):
+        seen.append((trainer.epoch, bool(state.valid.any() or state.h.abs().sum() > 0)))
+        return original(obs, state, reset)
+
+    trainer.model.forward_chunk = spy
+    trainer.fit()
+    warm = [carried for epoch, carried in seen if epoch < 2]
+    later = [carried for epoch, carried in seen if epoch >= 2]
+    assert warm and not any(warm)  # every chunk of a warm-up epoch starts empty
+    assert any(later)  # afterwards the state is carried across chunks
+
+
+def test_resume_continues_exactly(syn_ds, tmp_path):
+    straight = train(cfg(syn_ds, tmp_path / "a", steps=4))
+    train(cfg(syn_ds, tmp_path / "b", steps=2))
+    resumed = train(cfg(syn_ds, tmp_path / "b", steps=4), resume=True)
+    assert resumed.resumed_from == 2 and resumed.updates == straight.updates
+    wa, _ = ck.load_tensors(tmp_path / "a" / ck.WEIGHTS_NAME)
+    wb, _ = ck.load_tensors(tmp_path / "b" / ck.WEIGHTS_NAME)
+    for name in wa:
+        assert torch.equal(wa[name], wb[name]), name
+
+
+def test_refuses_to_overwrite_or_change_a_run(trained_run, syn_ds):
+    with pytest.raises(LocoDataError, match="already holds a training run"):
+        Trainer(cfg(syn_ds, trained_run))
+    with pytest.raises(LocoDataError, match="different batch"):
+        Trainer(cfg(syn_ds, trained_run, batch=3), resume=True)
+
+
+def test_nothing_to_resume(syn_ds, tmp_path):
+    with pytest.raises(LocoDataError, match="nothing to resume"):
+        Trainer(cfg(syn_ds, tmp_path / "new"), resume=True)
+
+
+def test_interrupted_save_is_detected(syn_ds, tmp_path):
+    train(cfg(syn_ds, tmp_path / "r", steps=2))
+    prog = json.loads((tmp_path / "r" / ck.TRAINER_NAME).read_text())
+    prog["epoch"] = 7
+    (tmp_path / "r" / ck.TRAINER_NAME).write_text(json.dumps(prog))
+    with pytest.raises(LocoDataError, match="disagree on the epoch"):
+        Trainer(cfg(syn_ds, tmp_path / "r", steps=9), resume=True)
+
+
+def test_dataset_without_the_layouts_signals(syn_ds, tmp_path):
+    register_layout(Layout("needs_lin_vel", (Term("joint_pos"), Term("base_lin_vel"))),
+                    overwrite=True)
+    with pytest.raises(SelectionError, match="base_lin_vel"):
+        Trainer(cfg(syn_ds, tmp_path / "r", layout="needs_lin_vel"))
+
+
+def test_empty_selection(syn_ds, tmp_path):
+    with pytest.raises(SelectionError, match="no episodes match"):
+        Trainer(cfg(syn_ds, tmp_path / "r", robot="aliengo"))
+    with pytest.raises(SelectionError, match="cannot be split"):
+        Trainer(cfg(syn_ds, tmp_path / "r", robot="go1", terrain="flat", val_fraction=0.01))
+
+
+def test_bad_numbers_and_distributed_without_a_process_group(syn_ds, tmp_path):
+    with pytest.raises(LocoDataError, match="tbptt must be positive"):
+        cfg(syn_ds, tmp_path / "r", tbptt=0)
+    with pytest.raises(LocoDataError, match="process group"):
+        Trainer(cfg(syn_ds, tmp_path / "r", world_size=2, rank=1))
+
+
+def test_robot_encoding_ablation(syn_ds, tmp_path):
+    rep = train(cfg(syn_ds, tmp_path / "r", steps=1, robot_encoding=True))
+    config = json.loads((tmp_path / "r" / ck.CONFIG_NAME).read_text())
+    assert config["layout"]["name"] == "groq57_robot" and config["model"]["obs_dim"] == 63
+    assert rep.epochs == 1
+    from locodata.bc import Policy
+
+    with pytest.raises(LocoDataError, match="needs the robot"):
+        Policy.load(tmp_path / "r")
+    policy = Policy.load(tmp_path / "r", robot="go1")
+    ep = syn_ds.episode(int(syn_ds.episode_indices[0]))
+    signals = ("joint_pos", "joint_vel", "projected_gravity", "base_ang_vel", "command")
+    assert policy.step({k: ep[k][0] for k in signals}).shape == (12,)
+
+
+def test_selection_trains_on_the_chosen_robots_only(syn_ds, tmp_path):
+    trainer = Trainer(cfg(syn_ds, tmp_path / "r", robot="b2", steps=1))
+    assert set(trainer.loader.robot_list) == {"b2"}
+    assert trainer.run_config()["dataset"]["robots"] == ["b2"]
+    assert locodata.open(syn_ds.uri).num_episodes > trainer.ds.num_episodes
+
+
+@pytest.mark.parametrize("warm", [True, False])
+def test_training_epoch_equals_the_step_by_step_procedure(syn_ds, warm):
+    """Same batch, same updates: chunk-parallel trainer == the paper's loop on the reference."""
+    import copy
+
+    from locodata.bc import AdaptiveLoss, GroqLoco, GroqLocoConfig
+    from locodata.bc.epoch import EpochBatch, train_on_batch
+    from locodata.bc.reference import reference_train_on_batch
+
+    loader = locodata.Loader(syn_ds, batch_size=5, normalize=True, seed=4)
+    batch = EpochBatch.from_loader(loader.sample())
+    assert len(set(batch.lengths.tolist())) > 1  # ragged: rows end at different chunks
+    torch.manual_seed(0)
+    model, loss_fn = GroqLoco(GroqLocoConfig(window=30)), AdaptiveLoss(12)
+    twins = copy.deepcopy((model, loss_fn))
+    results = []
+    for (m, lf), run in (((model, loss_fn), train_on_batch), (twins, reference_train_on_batch)):
+        opt = torch.optim.SGD([*m.parameters(), *lf.parameters()], lr=0.05)
+        results.append(run(m, lf, opt, batch, tbptt=20, warm=warm))
+    fast, ref = results
+    assert (fast.frames, fast.updates) == (ref.frames, ref.updates) == (
+        batch.frames, -(-int(batch.lengths.max()) // 20))
+    assert fast.loss_sum == pytest.approx(ref.loss_sum, rel=1e-5)
+    for (name, a), b in zip(model.named_parameters(), twins[0].parameters(), strict=True):
+        assert torch.allclose(a, b, atol=1e-5), name

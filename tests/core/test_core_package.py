@@ -1,0 +1,69 @@
+"""Package hygiene: the core imports no heavy optional dependency; schemas match the models."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+import locodata
+from locodata import schemas
+
+HEAVY = ("torch", "mujoco", "lerobot", "mcap", "datasets", "gymnasium", "onnxruntime")
+
+
+def test_core_import_stays_light():
+    code = ("import sys, locodata, locodata.cli\n"
+            "import locodata.synthetic, locodata.validate, locodata.stats, locodata.schemas\n"
+            "ds = locodata.synthetic.make_synthetic_dataset(sys.argv[1], robots=['go1'],"
+            " terrains=['flat'], episodes_per_group=2, length=5)\n"
+            "ds.loader(batch_size=2, normalize=True).sample(); locodata.validate(sys.argv[1])\n"
+            f"print(sorted(m for m in sys.modules if m.split('.')[0] in {HEAVY!r}))\n")
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        proc = subprocess.run([sys.executable, "-c", code, f"{tmp}/ds"], capture_output=True,
+                              text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]"
+
+
+def test_schemas_have_not_drifted():
+    problems = schemas.check_schemas()
+    assert problems == [], "run `python -m locodata.schemas`: " + "; ".join(problems)
+    proc = subprocess.run([sys.executable, "-m", "locodata.schemas", "--check"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_schema_check_detects_drift(tmp_path):
+    schemas.write_schemas(tmp_path)
+    assert schemas.check_schemas(tmp_path) == []
+    path = tmp_path / "robot.schema.json"
+    obj = json.loads(path.read_text())
+    obj["properties"].pop("mass")
+    path.write_text(json.dumps(obj))
+    (tmp_path / "feature.schema.json").unlink()
+    problems = schemas.check_schemas(tmp_path)
+    assert len(problems) == 2
+    assert schemas.main(["--check", "--dir", str(tmp_path)]) == 1
+
+
+def test_real_manifest_validates_against_the_json_schema(pool):
+    jsonschema = pytest.importorskip("jsonschema")
+    manifest = json.loads((pool / "locodata.json").read_text())
+    jsonschema.validate(manifest, schemas.schemas()["manifest"])
+    jsonschema.validate(manifest["robots"]["go1"], schemas.schemas()["robot"])
+    jsonschema.validate(manifest["features"]["joint_pos"], schemas.schemas()["feature"])
+    manifest["robots"]["go1"]["mass"] = -1
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(manifest, schemas.schemas()["manifest"])
+
+
+def test_public_api():
+    for name in ("open", "DatasetWriter", "Loader", "Batch", "validate", "Layout", "Term",
+                 "get_layout", "register_layout", "FORMAT_VERSION", "robots"):
+        assert hasattr(locodata, name), name
+    assert locodata.FORMAT_VERSION == "1.0"

@@ -1,0 +1,79 @@
+"""The pipeline pieces of demo / reproduce that do not need long simulations."""
+
+from __future__ import annotations
+
+import pytest
+
+from locodata.errors import SelectionError
+from locodata.sim.eval_results import CellResult, EvalResults
+from locodata.sim.experiment import (
+    SCALES,
+    Reporter,
+    compose_setting,
+    needed_cells,
+    parse_settings,
+    scale_named,
+)
+from locodata.sim.report import setting_table
+
+
+def test_parse_settings():
+    assert parse_settings("1-5") == ["1", "2", "3", "4", "5"]
+    assert parse_settings("3,1,3") == ["3", "1"]
+    with pytest.raises(SelectionError, match="unknown setting '7'"):
+        parse_settings("7")
+    with pytest.raises(SelectionError, match="bad settings"):
+        parse_settings("5-1")
+
+
+def test_needed_cells_cover_every_setting():
+    cells = needed_cells(["1", "2", "3", "4", "5"])
+    assert cells == {"flat": ["aliengo", "b2", "go1", "stoch3"],
+                     "stair": ["aliengo", "b2", "go1", "stoch3"]}
+    assert needed_cells(["4"]) == {"flat": ["stoch3"], "stair": ["go1"]}
+
+
+def test_scales():
+    assert scale_named("small", train_steps=5).train_steps == 5
+    assert SCALES["paper"].train_batch == 400
+    with pytest.raises(SelectionError, match="unknown scale 'huge'"):
+        scale_named("huge")
+
+
+def _results(marks: dict[tuple[str, str], bool], roles: dict[str, str]) -> EvalResults:
+    cells = []
+    for (robot, terrain), ok in marks.items():
+        c = CellResult(robot=robot, terrain=terrain, role=roles[robot], label=roles[robot],
+                       command=[1.0, 0.0, 0.0], command_source="--command-vx", seconds=10.0)
+        c.episodes, c.successes = 1, int(ok)
+        cells.append(c)
+    return EvalResults(config={}, cells=cells, episodes=[])
+
+
+def test_setting_table_compares_with_the_paper():
+    # setting 4 in the paper: go1 (SO) climbs 13 and 17 cm, not 21
+    res = _results({("go1", "stairs:0.13"): True, ("go1", "stairs:0.17"): False,
+                    ("go1", "stairs:0.21"): False, ("go1", "flat"): True},
+                   {"go1": "SO"})
+    rows, agree, compared = setting_table("4", res)
+    assert rows[0] == "| Robot | Mode (ours) | Mode (paper) | 13 cm | 17 cm | 21 cm | flat |"
+    assert rows[2].startswith("| go1 | SO | SO | ✓ / ✓ | ✗ / ✓ | ✗ / ✗ | ✓")
+    assert (agree, compared) == (2, 3)
+
+
+def test_compose_falls_back_to_the_heights_with_data(tmp_path):
+    from locodata.synthetic import make_synthetic_dataset
+
+    flat = make_synthetic_dataset(tmp_path / "flat", robots=["stoch3"], terrains=["flat"],
+                                  episodes_per_group=2, length=(20, 30))
+    stairs = make_synthetic_dataset(tmp_path / "stairs", robots=["go1"],
+                                    terrains=["stairs:0.13"], episodes_per_group=2,
+                                    length=(20, 30))
+    scale = scale_named("demo", stair_heights=(0.13, 0.17))
+    out, note = compose_setting("4", [flat.root, stairs.root], tmp_path, scale, seed=0,
+                                reporter=Reporter())
+    assert note.startswith("stairs at 0.13 m only")
+    import locodata
+
+    ds = locodata.open(str(out))
+    assert ds.manifest.roles["go1"] == "SO" and ds.num_episodes == 4

@@ -1,0 +1,73 @@
+"""Evaluation of a trained run: roles from the composed manifest, data commands, attention."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+
+from locodata.sim.evaluate import commands_by_skill, evaluate, roles_of  # noqa: E402
+from tests_eval_helpers import TINY_WINDOW  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def policy_results(tiny_run, setting4):
+    return evaluate(tiny_run, robots="go1,stoch3,b1", terrains="flat,stairs:0.17",
+                    episodes=1, seconds=0.6, setting_from=setting4.root, batch=4,
+                    attention="flat")
+
+
+def test_roles_from_the_composed_manifest(policy_results):
+    res = policy_results
+    assert res.config["setting"] == "4"
+    assert [res.cell(r, "flat").role for r in ("go1", "stoch3", "b1")] == ["SO", "FO", "ZS"]
+    assert [res.role(r) for r in ("go1", "stoch3", "b1")] == ["SO", "FO", "ZS"]
+    md = res.to_markdown(title=res.config["title"])
+    assert "setting 4" in md and "| b1 | ZS |" in md and "| stoch3 | FO |" in md
+
+
+def test_the_policy_runs_closed_loop(policy_results):
+    res = policy_results
+    assert len(res.episodes) == 6
+    for e in res.episodes:
+        assert 1 <= e.steps <= 30
+        assert e.termination in ("time_limit", "fall", "nonfinite_action")
+
+
+def test_attention_weights_recorded_for_the_chosen_terrain(policy_results):
+    res = policy_results
+    for r in ("go1", "stoch3", "b1"):
+        w = res.traces[(r, "flat")].attention
+        assert set(w) == {"obs", "gru"}
+        for block in ("obs", "gru"):
+            assert w[block].shape == (4, TINY_WINDOW)
+            np.testing.assert_allclose(w[block].sum(-1), 1.0, atol=1e-5)
+        assert not res.traces[(r, "stairs:0.17")].attention
+    assert res.config["attention_terrains"] == ["flat"]
+
+
+def test_command_from_data_uses_the_skill_medians(tiny_run, setting4):
+    by_skill = commands_by_skill(setting4)
+    res = evaluate(tiny_run, robots="b1", terrains="flat,stairs:0.13,slope:25", episodes=1,
+                   seconds=0.2, setting_from=setting4.root, command_from_data=True,
+                   attention="none")
+    assert res.cell("b1", "flat").command[0] == pytest.approx(by_skill["flat"]["command_vx"])
+    stair = res.cell("b1", "stairs:0.13")
+    assert stair.command[0] == pytest.approx(by_skill["stair"]["command_vx"])
+    assert "stair episodes" in stair.command_source
+    slope = res.cell("b1", "slope:25")
+    assert "no slope data" in slope.command_source
+    assert slope.command[0] == pytest.approx(by_skill["flat"]["command_vx"])
+    assert "data: median" in res.to_markdown()
+
+
+def test_roles_default_to_the_runs_training_data(tiny_run):
+    res = evaluate(tiny_run, robots="go1,a1", terrains="flat", episodes=1, seconds=0.1,
+                   attention="none")
+    assert res.cell("go1", "flat").role == "SO" and res.cell("a1", "flat").role == "ZS"
+
+
+def test_roles_derived_without_a_manifest_table(eval_pool):
+    roles = roles_of(eval_pool)
+    assert roles == {"go1": "FS", "stoch3": "FS", "b2": "FS"}

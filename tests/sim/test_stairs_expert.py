@@ -1,0 +1,88 @@
+"""The built-in stairs expert: registration, a real climb, determinism, safe footholds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco")
+pytest.importorskip("numba")
+
+from locodata import robots  # noqa: E402
+from locodata.sim import LocoEnv, make_expert  # noqa: E402
+from locodata.sim.experts.crawl_geometry import (  # noqa: E402
+    StairGeometry,
+    project_into_triangle,
+    triangle_margin,
+)
+from locodata.sim.experts.crawl_plan import CrawlPlanner, PlannerSettings  # noqa: E402
+from locodata.sim.terrains import make_terrain  # noqa: E402
+
+
+def _run(robot: str, terrain: str, seed: int, seconds: float, steps: int | None = None):
+    env = LocoEnv(robot, terrain, command=(0.2, 0.0, 0.0), episode_seconds=seconds)
+    expert = make_expert("auto", env.robot, env.terrain)
+    obs, info = env.reset(seed=seed)
+    expert.reset(env.robot, env.terrain, seed=seed)
+    priv = info["privileged"]
+    actions = []
+    for _ in range(steps or env.max_steps):
+        action = expert.act(obs, priv)
+        actions.append(action)
+        obs, _, terminated, truncated, info = env.step(action)
+        priv = info["privileged"]
+        if terminated or truncated:
+            break
+    return env, np.array(actions)
+
+
+def test_auto_picks_the_stairs_expert_on_stairs_only():
+    robot = robots.get("go1")
+    assert make_expert("auto", robot, "stairs:0.13").name == "stairs"
+    assert make_expert("auto", robot, "flat").name == "trot"
+    assert make_expert("stairs", robot, "flat").name == "stairs"
+
+
+def test_climbs_all_eight_steps_of_13cm_stairs():
+    env, _ = _run("stoch3", "stairs:0.13", seed=0, seconds=110.0)
+    assert env.termination == "success", env.termination
+    assert env.success
+    feet = env.data.geom_xpos[env.info.foot_geoms]
+    assert np.all(feet[:, 0] > env.terrain.goal_x)
+
+
+def test_deterministic_given_the_seed_and_seed_varies_the_gait_phase():
+    _, a = _run("aliengo", "stairs:0.17", seed=3, seconds=4.0, steps=120)
+    _, b = _run("aliengo", "stairs:0.17", seed=3, seconds=4.0, steps=120)
+    np.testing.assert_array_equal(a, b)
+    firsts = set()
+    for seed in range(8):
+        expert = make_expert("stairs", robots.get("aliengo"), "stairs:0.17")
+        expert.reset(expert.robot, expert.terrain, seed=seed)
+        firsts.add(expert.k)
+    assert len(firsts) > 1
+
+
+def test_footholds_stay_off_nosings_and_risers():
+    robot = robots.get("aliengo")
+    terrain = make_terrain("stairs:0.17")
+    settings = PlannerSettings()
+    planner = CrawlPlanner(robot, terrain, settings)
+    stairs = StairGeometry(terrain, robot.foot_radius, settings.front_margin,
+                           settings.back_margin)
+    risers = stairs.risers
+    for current in np.linspace(0.6, 2.8, 23):
+        for x in planner.foothold_candidates(current + 0.2, current, current):
+            gaps = x - risers
+            behind = gaps[gaps >= 0].min() if np.any(gaps >= 0) else np.inf
+            ahead = -gaps[gaps < 0].max() if np.any(gaps < 0) else np.inf
+            assert behind >= robot.foot_radius + settings.front_margin - 1e-9
+            assert ahead >= robot.foot_radius + settings.back_margin - 1e-9
+
+
+def test_support_triangle_helpers():
+    tri = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    assert triangle_margin(np.array([0.2, 0.2]), tri) == pytest.approx(0.2)
+    assert triangle_margin(np.array([1.0, 1.0]), tri) < 0
+    p = project_into_triangle(np.array([3.0, -1.0]), tri, inset=0.1)
+    assert triangle_margin(p, tri) == pytest.approx(0.1, abs=1e-9)
