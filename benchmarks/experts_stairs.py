@@ -31,13 +31,14 @@ DEFAULT_JSONL = Path(__file__).resolve().parent / "results" / "experts_stairs.js
 
 
 def run_episode(robot: str, terrain: str, seed: int, expert: str, seconds: float,
-                params: dict[str, Any], noise: float = 0.0) -> dict[str, Any]:
+                params: dict[str, Any], noise: float = 0.0,
+                command: float = 0.2) -> dict[str, Any]:
     """Run one episode; returns its record (success, termination, speed, cost)."""
     import numpy as np
 
     from locodata.sim import LocoEnv, make_expert
 
-    env = LocoEnv(robot, terrain, command=(0.2, 0.0, 0.0), episode_seconds=seconds,
+    env = LocoEnv(robot, terrain, command=(command, 0.0, 0.0), episode_seconds=seconds,
                   action_noise=noise)
     agent = make_expert(expert, env.robot, env.terrain, **params)
     obs, info = env.reset(seed=seed)
@@ -72,9 +73,9 @@ def run_episode(robot: str, terrain: str, seed: int, expert: str, seconds: float
 
 
 def _run(task: tuple) -> dict[str, Any]:
-    robot, terrain, seed, expert, seconds, params, noise, key = task
+    robot, terrain, seed, expert, seconds, params, noise, key, command = task
     try:
-        rec = run_episode(robot, terrain, seed, expert, seconds, params, noise)
+        rec = run_episode(robot, terrain, seed, expert, seconds, params, noise, command)
     except Exception as exc:  # noqa: BLE001 - an episode that crashes is a recorded failure
         rec = {"robot": robot, "terrain": terrain, "seed": seed, "expert": expert,
                "success": False, "termination": f"error: {' '.join(str(exc).split())[:200]}"}
@@ -95,9 +96,12 @@ def physics_cost(robot: str, terrain: str, steps: int = 400) -> float:
     return 1e6 * (time.perf_counter() - t0) / steps
 
 
-def _config_key(expert: str, params: dict[str, Any], seconds: float, noise: float) -> str:
-    blob = json.dumps({"expert": expert, "params": params, "seconds": seconds, "noise": noise},
-                      sort_keys=True)
+def _config_key(expert: str, params: dict[str, Any], seconds: float, noise: float,
+                command: float = 0.2) -> str:
+    config = {"expert": expert, "params": params, "seconds": seconds, "noise": noise}
+    if command != 0.2:
+        config["command"] = command
+    blob = json.dumps(config, sort_keys=True)
     return hashlib.sha1(blob.encode()).hexdigest()[:10]
 
 
@@ -148,6 +152,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--expert", default="stairs")
     ap.add_argument("--params", default="{}", help="JSON overrides of the expert's options")
     ap.add_argument("--noise", type=float, default=0.0, help="DART action noise std")
+    ap.add_argument("--command", type=float, default=0.2,
+                    help="forward command vx in the observation (the crawl ignores it)")
     ap.add_argument("--baseline", default="trot", help="baseline expert ('' for none)")
     ap.add_argument("--baseline-seeds", type=int, default=4)
     ap.add_argument("--workers", type=int, default=2)
@@ -155,13 +161,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--fresh", action="store_true", help="ignore earlier results in --jsonl")
     args = ap.parse_args(argv)
     params = json.loads(args.params)
-    key = _config_key(args.expert, params, args.seconds, args.noise)
-    base_key = _config_key(args.baseline, {}, args.seconds, args.noise)
+    key = _config_key(args.expert, params, args.seconds, args.noise, args.command)
+    base_key = _config_key(args.baseline, {}, args.seconds, args.noise, args.command)
     cells = _cells(args)
-    tasks = [(r, t, args.seed0 + i, args.expert, args.seconds, params, args.noise, key)
-             for r, t in cells for i in range(args.seeds)]
+    tasks = [(r, t, args.seed0 + i, args.expert, args.seconds, params, args.noise, key,
+              args.command) for r, t in cells for i in range(args.seeds)]
     if args.baseline:
-        tasks += [(r, t, args.seed0 + i, args.baseline, args.seconds, {}, args.noise, base_key)
+        tasks += [(r, t, args.seed0 + i, args.baseline, args.seconds, {}, args.noise, base_key,
+                   args.command)
                   for r, t in cells if t.startswith("stairs") for i in range(args.baseline_seeds)]
     args.jsonl.parent.mkdir(parents=True, exist_ok=True)
     if args.fresh and args.jsonl.exists():

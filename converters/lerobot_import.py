@@ -43,6 +43,7 @@ from pydantic import ValidationError
 
 from locodata.errors import FormatError, LocoDataError
 from locodata.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
+from locodata.io import check_relative
 from locodata.models import FeatureSpec, Manifest, RobotSpec
 from locodata.reader import Dataset, open_dataset
 from locodata.tables import EPISODE_COLUMNS, EPISODE_SCHEMA
@@ -311,7 +312,10 @@ def _import_locodata(src: LeRobotSource, root: Path) -> None:
                 f" {list(src.features[key]['shape'])},"
                 f" the locodata manifest says [{spec.width}]"
             )
-    ep_path = src.root / meta.get("episodes_file", "meta/locodata_episodes.parquet")
+    rel = meta.get("episodes_file", "meta/locodata_episodes.parquet")
+    if not isinstance(rel, str):
+        raise FormatError(f"{where}: 'episodes_file' must be a path inside the dataset")
+    ep_path = src.root / check_relative(rel, what=f"{where}: episodes_file")
     episodes = read_parquet(ep_path, "locodata episodes table")
     rows = _episode_records(ep_path, episodes)
     undefined = sorted({r["robot_id"] for r in rows} - set(manifest.robots))
@@ -385,8 +389,8 @@ def _episode_records(path: Path, table) -> list[dict[str, Any]]:
     try:
         table = table.select(list(EPISODE_COLUMNS)).cast(EPISODE_SCHEMA)
     except (pa.ArrowInvalid, pa.ArrowNotImplementedError, pa.ArrowTypeError) as exc:
-        raise FormatError(f"{path}: columns have the wrong types ({' '.join(str(exc).split())[:200]})"
-                          ) from None
+        why = " ".join(str(exc).split())[:200]
+        raise FormatError(f"{path}: columns have the wrong types ({why})") from None
     rows = table.to_pylist()
     for r in rows:
         for k in ("terrain_params", "perturbation", "extra"):

@@ -190,6 +190,11 @@ def open_lerobot(src: str | os.PathLike) -> LeRobotSource:
         lacking = [c for c in EPISODE_META_COLUMNS if c not in table.column_names]
         if lacking:
             raise FormatError(f"{path}: missing column(s) {', '.join(lacking)}")
+        for col in EPISODE_META_COLUMNS:
+            typ = table.schema.field(col).type
+            if col != "tasks" and not pa.types.is_integer(typ) or table[col].null_count:
+                raise FormatError(f"{path}: column '{col}' must hold integers without nulls"
+                                  f" (has {typ})")
         tables.append(table.select([c for c in table.column_names if not c.startswith("stats/")]))
     try:
         episodes = pa.concat_tables(tables, promote_options="permissive")

@@ -16,10 +16,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from locodata.errors import LocoDataError
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from locodata.errors import LocoDataError
 from locodata.models import FeatureSpec, Provenance, RobotSpec
 
 from .mcap_channels import channel_plan

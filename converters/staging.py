@@ -13,7 +13,6 @@ import contextlib
 import os
 import shutil
 import tempfile
-import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -39,24 +38,22 @@ def check_target(out: str | os.PathLike, *, overwrite: bool) -> Path:
 @contextlib.contextmanager
 def staged_output(out: str | os.PathLike, *, overwrite: bool = False) -> Iterator[Path]:
     """Yield a temp folder beside ``out``: on success it replaces ``out``, on error it is gone."""
+    from locodata.io import remove_stale_staging, staging_prefix
+
     target = check_target(out, overwrite=overwrite)
     target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".partial", dir=target.parent))
+    remove_stale_staging(target)  # left by a killed conversion
+    tmp = Path(tempfile.mkdtemp(prefix=staging_prefix(target), suffix=".partial",
+                                dir=target.parent))
     try:
         yield tmp
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    trash = None
-    if target.exists():
-        trash = target.with_name(f".{target.name}.{uuid.uuid4().hex[:8]}.old")
-        os.replace(target, trash)
+    from locodata.io import replace_dir
+
     try:
-        os.replace(tmp, target)
+        replace_dir(tmp, target)
     except BaseException:
-        if trash is not None:
-            os.replace(trash, target)
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    if trash is not None:
-        shutil.rmtree(trash, ignore_errors=True)

@@ -1,4 +1,4 @@
-"""``python -m locodata ...`` runs the ``locodata`` command (e.g. ``torchrun -m locodata train``)."""
+"""``python -m locodata ...``: the ``locodata`` command (e.g. ``torchrun -m locodata train``)."""
 
 import sys
 

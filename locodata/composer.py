@@ -337,7 +337,10 @@ def compose(
         "setting": spec.name,
         "provenance": provenance,
     }
-    tmp = out_path.parent / f".{out_path.name}.compose-{uuid.uuid4().hex[:8]}.tmp"
+    from locodata.io import remove_stale_staging, staging_prefix
+
+    remove_stale_staging(out_path)  # left by a killed compose
+    tmp = out_path.parent / f"{staging_prefix(out_path)}{uuid.uuid4().hex[:8]}.compose.tmp"
     try:
         tmp.mkdir(parents=True)
         if materialize:
@@ -466,20 +469,14 @@ def _write_materialized(tmp: Path, chosen: list[dict[str, Any]], rows: list[dict
 
 
 def _move_into_place(tmp: Path, out: Path, overwrite: bool) -> None:
-    from locodata.io import fsync_dir
+
+    from locodata.io import replace_dir
 
     if out.is_dir() and not out.is_symlink() and not any(out.iterdir()):
         out.rmdir()
-    if out.exists() or out.is_symlink():
-        if not overwrite:
-            raise SelectionError(f"{out}: exists already (pass --overwrite to replace it)")
-        trash = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
-        os.rename(out, trash)
-        os.rename(tmp, out)
-        shutil.rmtree(trash, ignore_errors=True) if trash.is_dir() else trash.unlink()
-    else:
-        os.rename(tmp, out)
-    fsync_dir(out.parent)
+    if (out.exists() or out.is_symlink()) and not overwrite:
+        raise SelectionError(f"{out}: exists already (pass --overwrite to replace it)")
+    replace_dir(tmp, out)
 
 
 __all__ = [

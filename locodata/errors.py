@@ -24,6 +24,13 @@ class WriterError(LocoDataError):
     """The writer refused a step or an episode (wrong dtype, shape, non-finite value, order)."""
 
 
+class StorageError(WriterError):
+    """The filesystem refused a write: disk full, quota, read-only, no permission.
+
+    What was committed before stays intact; the failed file's temp copy is removed.
+    """
+
+
 class SelectionError(LocoDataError):
     """A selection, layout or request cannot be satisfied by the dataset."""
 

@@ -6,6 +6,9 @@ import hashlib
 import io
 import json
 import os
+import shutil
+import socket
+import sys
 import tempfile
 from pathlib import Path, PurePosixPath
 from typing import Any
@@ -13,7 +16,7 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from locodata.errors import FormatError
+from locodata.errors import FormatError, StorageError
 
 MANIFEST_NAME = "locodata.json"
 EPISODES_NAME = "episodes.parquet"
@@ -61,8 +64,11 @@ def fsync_dir(path: str | Path) -> None:
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     """Write ``data`` to ``path`` via a temp file in the same folder, fsync and rename."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise storage_error(path, exc) from None
     try:
         os.fchmod(fd, FILE_MODE)
         with os.fdopen(fd, "wb") as f:
@@ -70,13 +76,20 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         try:
             os.unlink(tmp)
         except OSError:
             pass
+        if isinstance(exc, OSError):
+            raise storage_error(path, exc) from None
         raise
     fsync_dir(path.parent)
+
+
+def storage_error(path: str | Path, exc: OSError) -> StorageError:
+    """One line naming the file the filesystem refused and why (disk full, read-only ...)."""
+    return StorageError(f"{path}: cannot write ({exc.strerror or type(exc).__name__})")
 
 
 def atomic_write_json(path: str | Path, obj: Any) -> bytes:
@@ -126,6 +139,82 @@ def load_yaml(text: str) -> Any:
         raise ValueError(f"the document expands to more than {MAX_YAML_VALUES} values"
                          " (YAML aliases)")
     return data
+
+
+def staging_prefix(target: Path) -> str:
+    """Name prefix of the hidden folders a staged write of ``target`` builds beside it:
+    ``.NAME.HOST-PID-`` (so a later run can tell which builders are gone)."""
+    host = "".join(c if c.isalnum() else "_" for c in socket.gethostname())[:32]
+    return f".{target.name}.{host}-{os.getpid()}-"
+
+
+def remove_stale_staging(target: Path) -> list[Path]:
+    """Delete staging folders beside ``target`` left by killed processes of this host.
+
+    Only folders named by :func:`staging_prefix` whose process no longer runs are removed;
+    those of live processes (or of other hosts sharing the filesystem) are left alone.
+    """
+    host = "".join(c if c.isalnum() else "_" for c in socket.gethostname())[:32]
+    head = f".{target.name}.{host}-"
+    removed = []
+    try:
+        siblings = list(target.parent.iterdir())
+    except OSError:
+        return removed
+    for p in siblings:
+        if not p.name.startswith(head) or not p.is_dir():
+            continue
+        pid = p.name[len(head):].split("-", 1)[0]
+        if not pid.isdigit() or _pid_alive(int(pid)):
+            continue
+        shutil.rmtree(p, ignore_errors=True)
+        removed.append(p)
+    return removed
+
+
+def replace_dir(new: Path, target: Path) -> None:
+    """Move the folder ``new`` to ``target``, replacing whatever is there.
+
+    Where the kernel offers it (Linux ``renameat2(RENAME_EXCHANGE)``) the two are swapped in
+    one atomic step, so a crash leaves either the old or the new folder at ``target``, never
+    neither; elsewhere the old one is renamed aside first (a crash in between leaves it as
+    ``.NAME.old-*`` beside the target).
+    """
+    if not target.exists() and not target.is_symlink():
+        os.rename(new, target)
+    elif target.is_dir() and not target.is_symlink() and _exchange(new, target):
+        shutil.rmtree(new)  # now holds the old content
+    else:
+        trash = target.parent / f".{target.name}.old-{os.getpid()}-{os.urandom(4).hex()}"
+        os.rename(target, trash)
+        os.rename(new, target)
+        shutil.rmtree(trash, ignore_errors=True) if trash.is_dir() else trash.unlink()
+    fsync_dir(target.parent)
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Atomically swap two paths (Linux renameat2); False where unsupported."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    return renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def check_relative(path: str, *, what: str) -> str:

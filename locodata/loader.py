@@ -156,7 +156,11 @@ class Loader:
             st = stats if stats is not None else ds.stats
             if st is None:
                 raise SelectionError(f"{ds.uri}: normalize=True but the dataset has no stats.json")
-            self.norm = layout_normalization(self.layout, st)
+            self._stats_where = f"{ds.uri}/stats.json" if stats is None else "the given stats"
+            try:
+                self.norm = layout_normalization(self.layout, st)
+            except SelectionError as exc:
+                raise SelectionError(f"{self._stats_where}: {exc}") from None
         self._samples = 0
         self._raw_columns: dict[str, np.ndarray] | None = None
         self._build_table(ds)
@@ -208,8 +212,8 @@ class Loader:
         for t, w, key in zip(self.layout.terms, widths, term_keys, strict=True):
             mean, std = self.norm[t.label] if self.norm is not None else (0.0, 1.0)
             if np.size(mean) not in (1, w):
-                raise SelectionError(f"stats: the entry for layout term '{t.label}' has"
-                                     f" {np.size(mean)} values, the term has {w}")
+                raise SelectionError(f"{self._stats_where}: the entry for layout term"
+                                     f" '{t.label}' has {np.size(mean)} values, the term has {w}")
             mean = np.broadcast_to(np.asarray(mean, np.float32), (w,))
             inv = np.broadcast_to(1.0 / np.asarray(std, np.float32), (w,))
             if key is None:  # constant per robot: gathered normalised, last row = padding

@@ -50,6 +50,9 @@ from locodata.io import (
 from locodata.models import Manifest
 
 JOURNAL_NAME = ".locodata-publish.json"
+#: Where an update moves the target's old manifest before overwriting any of its files, so a
+#: reader never opens the old manifest over half-replaced files (removed once the new is in).
+RETIRED_NAME = ".locodata-retired.json"
 LARGE_FOLDER_BYTES = 20 * 1024**3
 LARGE_FOLDER_FILES = 2000
 
@@ -326,11 +329,19 @@ def _sync(fs: Any, root: str, files: list[PublishFile], verify: bool,
     known = _known_at_target(fs, root)
     journal = {k: v for k, v in known.items() if k != MANIFEST_NAME}
     *body, manifest_file = files
+    # files of the current version that this one replaces go last, after its manifest is
+    # retired: until then the old version stays readable, afterwards the target is "absent"
+    replaced = {f.path for f in body if f.path in known and known[f.path] != f.sha256}
+    body = [f for f in body if f.path not in replaced] + [f for f in body if f.path in replaced]
     for f in body:
         target = f"{root}/{f.path}"
         if _already_there(fs, target, f, known, verify):
             result.skipped.append(f.path)
             continue
+        if f.path in replaced and MANIFEST_NAME in known:
+            _write_bytes(fs, f"{root}/{RETIRED_NAME}", fs.cat_file(f"{root}/{MANIFEST_NAME}"))
+            fs.rm_file(f"{root}/{MANIFEST_NAME}")
+            known.pop(MANIFEST_NAME)
         _upload(fs, f, target)
         journal[f.path] = f.sha256
         _write_bytes(fs, f"{root}/{JOURNAL_NAME}", json.dumps(journal).encode())
@@ -353,8 +364,9 @@ def _sync(fs: Any, root: str, files: list[PublishFile], verify: bool,
             f"{root}/{DATA_DIR}: left {len(foreign)} parquet file(s) that are not part of this"
             f" dataset and were not put there by locodata (e.g. {foreign[0]});"
             " datasets.load_dataset would read them too")
-    with contextlib.suppress(FileNotFoundError):
-        fs.rm_file(f"{root}/{JOURNAL_NAME}")
+    for name in (RETIRED_NAME, JOURNAL_NAME):
+        with contextlib.suppress(FileNotFoundError):
+            fs.rm_file(f"{root}/{name}")
 
 
 def _known_at_target(fs: Any, root: str) -> dict[str, str]:
@@ -362,16 +374,18 @@ def _known_at_target(fs: Any, root: str) -> dict[str, str]:
     from locodata.reader import parse_manifest
 
     known: dict[str, str] = {}
-    try:
-        raw = fs.cat_file(f"{root}/{MANIFEST_NAME}")
-        m = parse_manifest(raw, f"{root}/{MANIFEST_NAME}")
-        known[MANIFEST_NAME] = sha256_bytes(raw)
+    for name in (RETIRED_NAME, MANIFEST_NAME):  # a retired manifest: an update was interrupted
+        try:
+            raw = fs.cat_file(f"{root}/{name}")
+            m = parse_manifest(raw, f"{root}/{name}")
+        except (FileNotFoundError, LocoDataError):
+            continue
+        if name == MANIFEST_NAME:
+            known[MANIFEST_NAME] = sha256_bytes(raw)
         known.update({s.path: s.sha256 for s in m.shards if s.source is None})
         known[m.episodes_file.path] = m.episodes_file.sha256
         if m.stats is not None:
             known[m.stats.path] = m.stats.sha256
-    except (FileNotFoundError, LocoDataError):
-        pass
     try:
         journal = json.loads(fs.cat_file(f"{root}/{JOURNAL_NAME}"))
         if isinstance(journal, dict):

@@ -532,10 +532,22 @@ class _DirectShardLocator:
             with fs.open(path, "rb") as f:
                 return pq.ParquetFile(f).read(columns=columns, use_threads=False)
         except FileNotFoundError:
+            if info.source is None and self._replaced_since_open(info):
+                raise FormatError(f"{path}: a writer compacted the dataset after it was opened"
+                                  " (its shards were merged); open it again") from None
             raise FormatError(f"{path}: shard listed in the manifest is missing") from None
         except (pa.ArrowInvalid, pa.ArrowNotImplementedError, OSError, KeyError) as exc:
             first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
             raise FormatError(f"{path}: unreadable shard ({first})") from None
+
+    def _replaced_since_open(self, info) -> bool:
+        """True when the manifest on disk no longer lists ``info`` (a writer compacted)."""
+        try:
+            with self.ds.fs.open(f"{self.ds.root}/{MANIFEST_NAME}", "rb") as f:
+                current = parse_manifest(f.read(), MANIFEST_NAME)
+        except (OSError, FormatError):
+            return False
+        return info.path not in {s.path for s in current.shards if s.source is None}
 
 
 def _is_local_fs(fs: Any) -> bool:

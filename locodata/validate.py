@@ -373,9 +373,6 @@ def _rederive_stats(rep: _Report, root: str, path: str, stored: dict[str, Any]) 
     from locodata.reader import open_dataset
     from locodata.stats import compute_stats
 
-    if any(p.severity == "error" and p.file != path for p in rep.problems):
-        rep.warn(path, "not re-derived: the dataset has errors (see above)")
-        return
     try:
         fresh = compute_stats(open_dataset(root))
     except LocoDataError as exc:

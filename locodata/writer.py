@@ -78,8 +78,13 @@ WriteMode = Literal["create", "append", "overwrite"]
 @contextlib.contextmanager
 def dataset_lock(root: Path) -> Iterator[None]:
     """Exclusive inter-process lock on a dataset directory (flock on ``.locodata.lock``)."""
-    root.mkdir(parents=True, exist_ok=True)
-    fd = os.open(root / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        fd = os.open(root / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        from locodata.io import storage_error
+
+        raise storage_error(root / LOCK_NAME, exc) from None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
         yield
@@ -390,7 +395,8 @@ class DatasetWriter:
                 meta=self._meta,
                 features=self.features,
             )
-            small = sum(s.source is None and s.bytes < self.shard_size_bytes // 2
+            row_bytes = frame_row_bytes(manifest.features)
+            small = sum(s.source is None and shard_cost(s, row_bytes) < self.shard_size_bytes // 2
                         for s in manifest.shards)
             if self.compact_on_close and small >= COMPACT_AFTER_SMALL_SHARDS:
                 compact(self.root, self.shard_size_bytes)
@@ -637,12 +643,14 @@ def compact(root: Path, shard_size_bytes: int) -> Manifest:
         by_shard.setdefault(shard, []).append(row_i)
     plan: list[list[int]] = [[]]
     size = 0
+    row_bytes = frame_row_bytes(manifest.features)
     for i, s in enumerate(manifest.shards):
-        if plan[-1] and size + s.bytes > shard_size_bytes:
+        cost = shard_cost(s, row_bytes)
+        if plan[-1] and size + cost > shard_size_bytes:
             plan.append([])
             size = 0
         plan[-1].append(i)
-        size += s.bytes
+        size += cost
     if all(len(g) == 1 for g in plan):
         return manifest
     next_number = _next_shard_number(root, manifest)
@@ -694,6 +702,18 @@ def compact(root: Path, shard_size_bytes: int) -> Manifest:
         if s.path not in keep:
             (root / s.path).unlink(missing_ok=True)
     return new_manifest
+
+
+def frame_row_bytes(features: Mapping[str, FeatureSpec]) -> int:
+    """Bytes of one frame row in memory (frame columns plus features)."""
+    return sum(f.width * np.dtype(f.dtype).itemsize
+               for f in {**FRAME_COLUMNS, **features}.values())
+
+
+def shard_cost(info: ShardInfo, row_bytes: int) -> int:
+    """A shard's size for compaction: on disk or in memory, whichever is larger (readers
+    load whole shards; well-compressed frames would otherwise merge into shards of many GB)."""
+    return max(info.bytes, info.rows * row_bytes)
 
 
 def _meta_of(manifest: Manifest) -> dict[str, Any]:

@@ -40,6 +40,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:  # the filesystem refused something (full, read-only, gone)
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"error: {where}{exc.strerror or ' '.join(str(exc).split())}", file=sys.stderr)
+        return 1
     except SystemExit as exc:
         return int(exc.code or 0)
     except Exception as exc:  # click usage errors and aborts

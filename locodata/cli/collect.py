@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import sys
 from typing import Annotated
 
 import typer
@@ -35,6 +37,11 @@ def collect(
     command_vx: Annotated[str, typer.Option(
         help="forward command (m/s): V or LO:HI drawn per episode")] = "1.0",
     as_json: Annotated[bool, typer.Option("--json", help="print the summary as JSON")] = False,
+    backend: Annotated[str, typer.Option(
+        help="local (--workers processes here) or ray (Ray tasks on a cluster)")] = "local",
+    address: Annotated[str | None, typer.Option(
+        help="Ray cluster: auto, HOST:PORT or ray://HOST:10001 [RAY_ADDRESS, else a local"
+             " instance]")] = None,
 ) -> None:
     """Collect expert episodes for robots × terrains into a locodata dataset."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
@@ -64,12 +71,16 @@ def collect(
                         success=f"{summary.successes}/{summary.episodes}")
         progress.refresh()
 
+    # Ray prints its cluster messages (e.g. a worker died) on stdout: keep stdout for results
+    quiet = contextlib.redirect_stdout(sys.stderr) if backend == "ray" else contextlib.nullcontext()
     try:
-        summary = run_collect(
-            out, robots, terrains, episodes=episodes, seconds=seconds, expert=expert,
-            workers=workers, seed=seed, resume=resume, noise=noise, pushes=pushes,
-            successful_only=successful_only, command_vx=command_vx, progress=on_episode,
-        )
+        with quiet:
+            summary = run_collect(
+                out, robots, terrains, episodes=episodes, seconds=seconds, expert=expert,
+                workers=workers, seed=seed, resume=resume, noise=noise, pushes=pushes,
+                successful_only=successful_only, command_vx=command_vx, progress=on_episode,
+                backend=backend, address=address,
+            )
     except KeyboardInterrupt:
         progress.stop()
         console.print(f"interrupted: finished episodes are saved in {out};"

@@ -95,11 +95,26 @@ def validate(
     path: Annotated[str, typer.Argument(help="dataset directory or URL")],
     as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
     deep: Annotated[bool, typer.Option("--deep", help="also re-derive stats and compare")] = False,
+    replay: Annotated[int, typer.Option(
+        "--replay", metavar="N",
+        help="also re-simulate N sim episodes from their seed and applied actions and compare"
+             " the observations (needs the sim extra)")] = 0,
 ) -> None:
     """Check a dataset against the format spec; exit 1 with one line per problem."""
     from locodata.validate import validate as run_validate
 
     problems = run_validate(path, deep=deep)
+    if replay > 0:
+        from locodata.errors import LocoDataError, require
+        from locodata.validate import Problem
+
+        require("mujoco", "sim")
+        from locodata.sim.replay import check_replay
+
+        try:
+            problems += check_replay(path, episodes=replay)
+        except LocoDataError as exc:  # e.g. the dataset does not open at all
+            problems.append(Problem("error", path, f"cannot replay: {exc}"))
     errors = [p for p in problems if p.severity == "error"]
     if as_json:
         emit_json({"ok": not errors, "problems": [p.to_dict() for p in problems]})

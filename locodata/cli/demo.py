@@ -12,15 +12,19 @@ import typer
 
 from locodata.cli.app import app
 
-DEMO_SETTING = "3"
-DEMO_MARKERS = ("pool-flat", "pool-stairs", "setting-3", "run-3", "eval-3", "demo.json")
+DEMO_MARKERS = ("pool-flat", "pool-stairs", "setting-demo", "run-demo", "eval-demo", "demo.json")
 
 
 class RichReporter:
-    """Stage rules and one rich progress bar per stage (collect, train, eval)."""
+    """Stage rules and one rich progress bar per stage (collect, train, eval).
+
+    Without a terminal (a log file, CI) the bars become a plain line every tenth of a stage.
+    """
 
     def __init__(self, console: Any) -> None:
         self.console = console
+        self.live = console.is_terminal
+        self._last_tenth = -1
         self._bar: Any = None
         self._task: Any = None
         self._total: int | None = None
@@ -31,8 +35,22 @@ class RichReporter:
             self._bar.stop()
             self._bar, self._task = None, None
 
+    def _plain(self, label: str, done: int, total: int | None, info: str) -> None:
+        tenth = int(10 * done / total) if total else done
+        if tenth != self._last_tenth or (total and done == total):
+            self._last_tenth = tenth
+            elapsed = time.perf_counter() - self._t0
+            self.console.print(f"  {label} {done}/{total or '?'} {info} (t = {elapsed:.0f} s)")
+
+    def _update(self, label: str, done: int, total: int | None, info: str) -> None:
+        if not self.live:
+            self._plain(label, done, total, info)
+            return
+        self._ensure_bar(label, total)
+        self._bar.update(self._task, completed=done, info=info)
+
     def _ensure_bar(self, label: str, total: int | None) -> None:
-        if self._bar is not None:
+        if self._bar is not None or not self.live:
             return
         from rich.progress import (
             BarColumn,
@@ -56,26 +74,26 @@ class RichReporter:
         if detail:
             self.console.print(detail)
         self._total = total
+        self._last_tenth = -1
+        if total:  # show the bar (and its clock) from the stage's start
+            self._ensure_bar(name.split()[0], total)
 
     def info(self, message: str) -> None:
         self._close_bar()
         self.console.print(message)
 
     def collect_progress(self, summary: Any, result: Any) -> None:
-        self._ensure_bar("collect", summary.total)
         rate = summary.episodes / max(summary.elapsed, 1e-9)
-        self._bar.update(self._task, completed=summary.skipped + summary.episodes,
-                         info=f"{rate:.2f} ep/s, success {summary.successes}/{summary.episodes}")
+        self._update("collect", summary.skipped + summary.episodes, summary.total,
+                     f"{rate:.2f} ep/s, success {summary.successes}/{summary.episodes}")
 
     def train_progress(self, m: dict[str, Any]) -> None:
-        self._ensure_bar("train", self._total)
-        self._bar.update(self._task, completed=m["epoch"],
-                         info=f"loss {m['loss']:+.4f}, {m['frames_per_s']:,.0f} frames/s"
-                              + (" warm-up" if m["warmup"] else ""))
+        self._update("train", m["epoch"], self._total,
+                     f"loss {m['loss']:+.4f}, {m['frames_per_s']:,.0f} frames/s"
+                     + (" warm-up" if m["warmup"] else ""))
 
     def eval_progress(self, done: int, total: int, job: Any) -> None:
-        self._ensure_bar("eval", total)
-        self._bar.update(self._task, completed=done, info=f"{job.robot_id} done")
+        self._update("eval", done, total, f"{job.robot_id} done")
 
     def close(self) -> None:
         self._close_bar()
@@ -90,13 +108,14 @@ def demo(
         "--fresh", help="delete a previous demo in --out first (else its stages are reused)")
                      ] = False,
 ) -> None:
-    """Collect a small pool, compose setting 3, train a small policy, evaluate it (also on an
-    unseen robot), print the table and write the plots. No network; minutes on a laptop.
+    """Collect a small pool, compose a setting (flat from Go1, stairs from Stoch3), train a
+    small policy, evaluate it (also on unseen robots), print the table and write the plots.
+    No network; minutes on a laptop.
     """
     from locodata.cli.core import console
     from locodata.cli.evaluate import print_results
     from locodata.sim.evaluate import machine_info
-    from locodata.sim.experiment import SCALES, run_pipeline
+    from locodata.sim.experiment import DEMO_SETTING, SCALES, run_pipeline
 
     root = Path(out)
     if fresh and root.exists():
@@ -107,9 +126,9 @@ def demo(
         shutil.rmtree(root)
     scale = SCALES["demo"]
     started = time.perf_counter()
-    console.print(f"[bold]locodata demo[/]: setting {DEMO_SETTING} (flat from Go1; stairs from"
-                  f" Aliengo and Stoch3), evaluated on {scale.eval_robots} — B1 is unseen (ZS)."
-                  f" Output: {root}/")
+    console.print(f"[bold]locodata demo[/]: {DEMO_SETTING.description}; evaluated on"
+                  f" {scale.eval_robots} over {scale.eval_terrains} (Aliengo and B1 are unseen:"
+                  f" zero-shot). Output: {root}/")
     outcomes, shared = run_pipeline([DEMO_SETTING], scale, root, workers=workers, seed=seed,
                                     reporter=RichReporter(console))
     o = outcomes[0]
@@ -117,7 +136,7 @@ def demo(
     if o.error:
         from locodata.errors import LocoDataError
 
-        raise LocoDataError(f"demo: setting {DEMO_SETTING} could not be composed: {o.error}")
+        raise LocoDataError(f"demo: the setting could not be composed: {o.error}")
     console.rule("[bold]result")
     print_results(o.results, console)
     summary = {"wall_s": round(wall, 1), "collect_s": round(shared.collect, 1),

@@ -38,6 +38,7 @@ from locodata.sim.terrains import check_feasible, make_terrain
 from locodata.terrain import TerrainSpec, parse_terrains
 
 DEFAULT_NOISE = 0.2
+BACKENDS = ("local", "ray")
 RECORDED_FEATURES = ["action_applied", *PRIVILEGED_FEATURE_NAMES]
 OBS_FEATURES = ("joint_pos", "joint_vel", "projected_gravity", "base_ang_vel", "command")
 
@@ -411,6 +412,9 @@ def collect(
     successful_only: bool = False,
     command_vx: float | str | Sequence[float] = 1.0,
     progress: ProgressFn | None = None,
+    backend: str = "local",
+    address: str | None = None,
+    ray_options: dict[str, Any] | None = None,
 ) -> CollectSummary:
     """Collect expert episodes into a locodata dataset at ``out``.
 
@@ -430,6 +434,11 @@ def collect(
         successful_only: write only successful episodes (failures are counted, not stored).
         command_vx: forward command, one speed or ``LO:HI`` drawn per episode.
         progress: called after every finished episode with (summary so far, result).
+        backend: ``local`` (``workers`` processes on this machine) or ``ray`` (Ray tasks on a
+            cluster, see :mod:`locodata.sim.collect_ray`); the data does not depend on it.
+        address: Ray cluster address (``auto``, ``HOST:PORT``, ``ray://...``); ``ray`` only.
+        ray_options: :class:`~locodata.sim.collect_ray.RaySession` options (``max_retries``,
+            ``max_in_flight``, ``cpus_per_task``, ``runtime_env``).
 
     Raises:
         LocoDataError: bad arguments (nothing written), or a resume that does not match.
@@ -437,31 +446,52 @@ def collect(
     """
     from locodata.writer import DatasetWriter
 
+    if backend not in BACKENDS:
+        raise CollectError(f"unknown backend '{backend}' (one of {', '.join(BACKENDS)})")
+    if backend != "ray" and (address is not None or ray_options):
+        raise CollectError("a Ray address or Ray options need backend 'ray' (--backend ray)")
+    if backend == "ray":  # a missing extra or bad options: before anything is written
+        from locodata.sim.collect_ray import check_options
+
+        check_options(address, **(ray_options or {}))
     config = make_config(robots, terrains, episodes=episodes, seconds=seconds, expert=expert,
                          seed=seed, noise=noise, pushes=pushes,
                          successful_only=successful_only, command_vx=command_vx)
     root = Path(out)
     if root.exists() and not root.is_dir():
         raise CollectError(f"{root}: exists and is not a directory")
+    if (root / "locodata.json").exists() and not resume:
+        raise CollectError(f"{root}: holds a dataset already (use --resume or another --out)")
+    run_lock = _lock_run(root)  # released when this process ends or the run returns
     has_dataset = (root / "locodata.json").exists()
     if has_dataset and not resume:
+        os.close(run_lock)
         raise CollectError(f"{root}: holds a dataset already (use --resume or another --out)")
     tasks = plan_tasks(config)
-    done = _done_tasks(root, config) if has_dataset else 0
-    todo = tasks[done:]
-    summary = CollectSummary(out=str(root), total=len(tasks), skipped=done)
-    params = config.fingerprint()
-    started = time.perf_counter()
-    writer = DatasetWriter(
-        root, fps=50.0, robots=list(config.robots), features=RECORDED_FEATURES,
-        mode="append" if has_dataset else "create",
-        provenance=Provenance(tool="locodata collect", parameters=params),
-        extra={"collect": params},
-        description=f"Expert demonstrations collected with locodata collect ({expert}).",
-    )
+    session = None
+    try:
+        done = _done_tasks(root, config) if has_dataset else 0
+        todo = tasks[done:]
+        summary = CollectSummary(out=str(root), total=len(tasks), skipped=done)
+        params = config.fingerprint()
+        started = time.perf_counter()
+        session = _ray_session(address, ray_options) if backend == "ray" else None  # first
+        writer = DatasetWriter(
+            root, fps=50.0, robots=list(config.robots), features=RECORDED_FEATURES,
+            mode="append" if has_dataset else "create",
+            provenance=Provenance(tool="locodata collect", parameters=params),
+            extra={"collect": params},
+            description=f"Expert demonstrations collected with locodata collect ({expert}).",
+        )
+    except BaseException:
+        if session is not None:
+            session.close()
+        os.close(run_lock)
+        raise
     previous = _install_sigterm()
     try:
-        with writer, _results(config, todo, workers) as results:
+        source = session.results(config, todo) if session else _results(config, todo, workers)
+        with writer, source as results:
             for result in results:
                 keep = result.success or not config.successful_only
                 if keep:
@@ -475,8 +505,36 @@ def collect(
         raise
     finally:
         _restore_sigterm(previous)
+        if session is not None:
+            session.close()
+        os.close(run_lock)
         summary.elapsed = time.perf_counter() - started
     return summary
+
+
+RUN_LOCK_NAME = ".locodata-collect.lock"
+
+
+def _lock_run(root: Path) -> int:
+    """Hold an exclusive lock on ``root`` for one run: a second collector on the same folder
+    would plan the same episodes again and duplicate them. Returns the lock's descriptor."""
+    import fcntl
+
+    root.mkdir(parents=True, exist_ok=True)
+    fd = os.open(root / RUN_LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise CollectError(f"{root}: another locodata collect is writing here; let it finish"
+                           " (then --resume if it was interrupted) or use another --out") from None
+    return fd
+
+
+def _ray_session(address: str | None, options: dict[str, Any] | None):
+    from locodata.sim.collect_ray import RaySession
+
+    return RaySession(address, **(options or {}))
 
 
 def _write(writer, result: EpisodeResult, config: CollectConfig) -> None:

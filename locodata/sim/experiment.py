@@ -20,7 +20,9 @@ from pathlib import Path
 from typing import Any
 
 from locodata.errors import LocoDataError, SelectionError
-from locodata.settings import resolve_setting
+from locodata.settings import SettingSpec, resolve_setting
+
+SettingLike = str | SettingSpec | dict
 
 
 @dataclass(frozen=True)
@@ -39,6 +41,12 @@ class Scale:
     model: dict[str, Any] = field(default_factory=dict)
     stair_heights: tuple[float, ...] = (0.13, 0.17)
     noise: float = 0.2
+    stair_noise: float | None = None  # None: ``noise``; the crawl may not tolerate 0.2
+    flat_command_vx: float = 1.0
+    # the built-in stair crawl ignores the command (≈0.05 m/s); recording a crawl-like command
+    # lets the student tell the two behaviours apart from the command alone
+    stair_command_vx: float = 0.1
+    command_from_data: bool = True
     eval_robots: str = "go1,stoch5,b1,b2,aliengo,stoch3"
     eval_terrains: str = "stairs:0.13,stairs:0.17,stairs:0.21,stairs:0.25,stairs:0.29,flat"
     eval_episodes: int = 1
@@ -48,21 +56,28 @@ class Scale:
 #: ``demo``: minutes on a laptop; ``small``: about two hours on a 2-core CPU for settings 1-5;
 #: ``paper``: the paper's batch and model on enough data for a GPU box.
 SCALES: dict[str, Scale] = {
-    "demo": Scale("demo", flat_episodes=6, flat_seconds=8.0, stair_episodes=3,
-                  stair_seconds=60.0, train_steps=40, train_batch=64, warmup=8,
+    "demo": Scale("demo", flat_episodes=6, flat_seconds=20.0, stair_episodes=4,
+                  stair_seconds=90.0, train_steps=100, train_batch=64, warmup=10,
                   model={"emb_dim": 32, "gru_hidden": 32, "mlp_hidden": 128}, window=50,
-                  stair_heights=(0.13,), eval_robots="go1,aliengo,stoch3,b1",
-                  eval_terrains="flat,stairs:0.13,stairs:0.17", eval_batch=4),
+                  stair_heights=(0.13,), stair_noise=0.05, eval_robots="go1,stoch3,aliengo,b1",
+                  eval_terrains="flat,stairs:0.13,slope:25", eval_batch=4),
     "small": Scale("small", flat_episodes=8, flat_seconds=10.0, stair_episodes=4,
-                   stair_seconds=60.0, train_steps=120, train_batch=64, warmup=12,
-                   model={"emb_dim": 32, "gru_hidden": 32, "mlp_hidden": 128}, window=50),
+                   stair_seconds=90.0, train_steps=120, train_batch=64, warmup=12,
+                   model={"emb_dim": 32, "gru_hidden": 32, "mlp_hidden": 128}, window=50,
+                   stair_noise=0.05),
     "paper": Scale("paper", flat_episodes=100, flat_seconds=20.0, stair_episodes=50,
-                   stair_seconds=90.0, train_steps=2000, train_batch=400, warmup=50,
+                   stair_seconds=120.0, train_steps=2000, train_batch=400, warmup=50,
                    eval_terrains="stairs:0.13,stairs:0.17,stairs:0.21,stairs:0.25,stairs:0.29,"
                                  "slope:25,slope:30,slope:40,rough-slope:25,rough-slope:30,"
                                  "rough-slope:40,flat",
                    eval_episodes=3, eval_batch=16),
 }
+
+
+#: The demo's setting: flat from Go1, stairs from Stoch3 (the robot the built-in crawl climbs
+#: most reliably); Aliengo and B1 are unseen.
+DEMO_SETTING = SettingSpec(name="demo", description="flat from Go1; stairs from Stoch3",
+                           flat=["go1"], stair=["stoch3"], stair_heights=[0.13])
 
 
 class Reporter:
@@ -107,7 +122,7 @@ class StageTimes:
 
 
 # ---------------------------------------------------------------------------- collect
-def needed_cells(settings: list[str]) -> dict[str, list[str]]:
+def needed_cells(settings: list[SettingLike]) -> dict[str, list[str]]:
     """Robots needing flat and stair data over the given settings (sorted, unique)."""
     flat: set[str] = set()
     stair: set[str] = set()
@@ -124,20 +139,26 @@ def collect_pools(root: Path, cells: dict[str, list[str]], scale: Scale, *, work
     from locodata.sim.collect import collect
 
     pools = []
-    jobs = [("flat", cells["flat"], "flat", scale.flat_episodes, scale.flat_seconds),
+    stair_noise = scale.noise if scale.stair_noise is None else scale.stair_noise
+    jobs = [("flat", cells["flat"], "flat", scale.flat_episodes, scale.flat_seconds, scale.noise,
+             scale.flat_command_vx),
             ("stairs", cells["stair"], ",".join(f"stairs:{h:g}" for h in scale.stair_heights),
-             scale.stair_episodes, scale.stair_seconds)]
-    for name, robots, terrains, episodes, seconds in jobs:
+             scale.stair_episodes, scale.stair_seconds, stair_noise, scale.stair_command_vx)]
+    for name, robots, terrains, episodes, seconds, noise, vx in jobs:
         if not robots:
             continue
         path = root / f"pool-{name}"
         resume = (path / "locodata.json").exists()
         reporter.stage(f"collect {name}", f"{','.join(robots)} on {terrains}, {episodes}"
-                       f" episode(s) each, ≤{seconds:g} s" + (" (resuming)" if resume else ""),
+                       f" episode(s) each, ≤{seconds:g} s, command {vx:g} m/s, DART noise"
+                       f" σ={noise:g}"
+                       + (" (resuming)" if resume else ""),
                        total=len(robots) * len(terrains.split(",")) * episodes)
         summary = collect(path, ",".join(robots), terrains, episodes=episodes, seconds=seconds,
-                          workers=workers, seed=seed, resume=resume, noise=scale.noise,
+                          workers=workers, seed=seed, resume=resume, noise=noise, command_vx=vx,
                           progress=reporter.collect_progress)
+        if not summary.episodes:
+            reporter.info(f"  already collected: {summary.skipped} episode(s) in {path}")
         for row in summary.rows():
             reporter.info(f"  {row['robot']:>8} {row['terrain']:<12} success"
                           f" {row['success_rate']:.0%} of {row['episodes']}, vx {row['mean_vx']}")
@@ -165,20 +186,20 @@ def _heights_with_data(pools: list[Path], robots: list[str]) -> list[float]:
     return sorted(common)
 
 
-def compose_setting(setting: str, pools: list[Path], root: Path, scale: Scale, *, seed: int,
-                    reporter: Reporter) -> tuple[Path, str]:
+def compose_setting(setting: SettingLike, pools: list[Path], root: Path, scale: Scale, *,
+                    seed: int, reporter: Reporter) -> tuple[Path, str]:
     """Compose the setting from the pools; falls back to the stair heights that have data.
 
     Returns the composed folder and a note (empty, or what had to change).
     """
     from locodata.composer import compose
 
-    out = root / f"setting-{setting}"
     spec = resolve_setting(setting)
+    out = root / f"setting-{spec.name}"
     heights = list(scale.stair_heights)
-    reporter.stage(f"compose setting {setting}", spec.summary())
+    reporter.stage(f"compose setting {spec.name}", spec.summary())
     try:
-        ds = compose(setting, [str(p) for p in pools], out, seed=seed, stair_heights=heights,
+        ds = compose(spec, [str(p) for p in pools], out, seed=seed, stair_heights=heights,
                      overwrite=True)
         note = ""
     except SelectionError as exc:
@@ -188,7 +209,7 @@ def compose_setting(setting: str, pools: list[Path], root: Path, scale: Scale, *
             raise
         note = (f"stairs at {', '.join(f'{h:g}' for h in usable)} m only: {exc}")
         reporter.info(f"  {note}")
-        ds = compose(setting, [str(p) for p in pools], out, seed=seed, stair_heights=usable,
+        ds = compose(spec, [str(p) for p in pools], out, seed=seed, stair_heights=usable,
                      overwrite=True)
     reporter.info(f"  {ds.num_episodes} episodes ({ds.num_frames} frames),"
                   f" {ds.manifest.provenance.parameters['episodes_per_group']} per robot × skill")
@@ -199,6 +220,7 @@ def compose_setting(setting: str, pools: list[Path], root: Path, scale: Scale, *
 def train_setting(setting: str, data: Path, root: Path, scale: Scale, *, seed: int,
                   reporter: Reporter, threads: int | None = None) -> Path:
     """Train (or resume, or reuse) the policy of one setting."""
+    import locodata
     from locodata.bc.train import TrainConfig, train
 
     run = root / f"run-{setting}"
@@ -206,13 +228,15 @@ def train_setting(setting: str, data: Path, root: Path, scale: Scale, *, seed: i
         reporter.stage(f"train setting {setting}", f"reusing the finished run {run}")
         return run
     resume = (run / "trainer.json").exists()
-    cfg = TrainConfig(data=str(data), out=str(run), steps=scale.train_steps,
-                      batch=scale.train_batch, warmup=scale.warmup, window=scale.window,
+    # the loader draws with replacement when B exceeds the episodes: cap B at the data size
+    batch = min(scale.train_batch, locodata.open(str(data)).num_episodes)
+    cfg = TrainConfig(data=str(data), out=str(run), steps=scale.train_steps, batch=batch,
+                      warmup=scale.warmup, window=scale.window,
                       model=dict(scale.model), seed=seed, threads=threads,
                       save_every=max(1, scale.train_steps // 4),
                       log_every=max(1, min(10, scale.train_steps // 4)))
-    reporter.stage(f"train setting {setting}", f"{scale.train_steps} epochs of ≤"
-                   f"{scale.train_batch} episodes" + (" (resuming)" if resume else ""),
+    reporter.stage(f"train setting {setting}", f"{scale.train_steps} epochs of {batch}"
+                   " episodes" + (" (resuming)" if resume else ""),
                    total=scale.train_steps)
     rep = train(cfg, resume=resume, progress=reporter.train_progress)
     reporter.info(f"  loss {rep.loss_first:+.4f} → {rep.loss_last:+.4f},"
@@ -235,6 +259,7 @@ def eval_setting(setting: str, run: Path, data: Path, root: Path, scale: Scale, 
                    f" {scale.eval_episodes} episode(s) per cell")
     res = evaluate(run, scale.eval_robots, scale.eval_terrains, episodes=scale.eval_episodes,
                    seed=seed, workers=workers, batch=scale.eval_batch, setting_from=data,
+                   command_from_data=scale.command_from_data,
                    progress=reporter.eval_progress)
     res.save(out)
     if plots:
@@ -268,9 +293,9 @@ class SettingOutcome:
                 "times": asdict(self.times)}
 
 
-def run_pipeline(settings: list[str], scale: Scale, out: str | os.PathLike, *,
+def run_pipeline(settings: list[SettingLike], scale: Scale, out: str | os.PathLike, *,
                  workers: int = 2, seed: int = 0, reporter: Reporter | None = None,
-                 plots: bool = True, threads: int | None = None
+                 plots: bool = True, threads: int | None = 1
                  ) -> tuple[list[SettingOutcome], StageTimes]:
     """Collect once for all settings, then compose, train and evaluate each.
 
@@ -286,12 +311,14 @@ def run_pipeline(settings: list[str], scale: Scale, out: str | os.PathLike, *,
                           reporter=reporter)
     shared.collect = time.perf_counter() - t0
     outcomes = []
-    for s in settings:
+    for setting in settings:
+        s = resolve_setting(setting).name
         o = SettingOutcome(setting=s)
         outcomes.append(o)
         t = time.perf_counter()
         try:
-            o.data, o.note = compose_setting(s, pools, root, scale, seed=seed, reporter=reporter)
+            o.data, o.note = compose_setting(setting, pools, root, scale, seed=seed,
+                                             reporter=reporter)
         except LocoDataError as exc:
             o.error = " ".join(str(exc).split())
             reporter.info(f"  setting {s} skipped: {o.error}")

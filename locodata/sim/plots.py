@@ -62,7 +62,11 @@ def plot_table(results: EvalResults, path: str | os.PathLike, *, title: str | No
     ax.axis("off")
     headers = ["Robot", "Mode", *terrains]
     for j, h in enumerate(headers):
-        ax.text(j + 0.5, 0.5, h, ha="center", va="center", fontsize=9, fontweight="bold")
+        ax.text(j + 0.5, 0.4, h, ha="center", va="center", fontsize=9, fontweight="bold")
+    for j, t in enumerate(terrains, start=2):  # the command each terrain ran with
+        vxs = sorted({float(c.command[0]) for c in results.cells if c.terrain == t})
+        ax.text(j + 0.5, 0.78, "vx " + "/".join(f"{v:g}" for v in vxs) + " m/s",
+                ha="center", va="center", fontsize=6.5, color="#616161")
     for i, r in enumerate(robots, start=1):
         ax.text(0.5, i + 0.5, r, ha="center", va="center", fontsize=9)
         ax.text(1.5, i + 0.5, results.role(r) or "—", ha="center", va="center", fontsize=8)

@@ -11,7 +11,7 @@ import locodata
 from locodata import robots
 from locodata.errors import LocoDataError
 from locodata.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
-from locodata.layouts import get_layout
+from locodata.layouts import Layout, Term, get_layout
 
 SIGNALS = ("joint_pos", "joint_vel", "projected_gravity", "base_ang_vel", "command")
 
@@ -22,9 +22,14 @@ def first_episode(ds):
     return row, ep, robots.get(str(ds.robot_ids[row]))
 
 
-@pytest.mark.parametrize("layout_name", ["groq57", "groq57_rel", "groq57_robot"])
-def test_online_observation_equals_the_loaders(syn_ds, layout_name):
-    layout = get_layout(layout_name)
+LAGGED = Layout("test_lagged", (Term("joint_pos", lag=2, relative_to_default=True),
+                                 Term("joint_vel", lag=3), Term("joint_vel"), Term("action", lag=1),
+                                 Term("action", lag=4), Term("command")))
+
+
+@pytest.mark.parametrize("layout", [get_layout("groq57"), get_layout("groq57_rel"),
+                                    get_layout("groq57_robot"), LAGGED], ids=lambda x: x.name)
+def test_online_observation_equals_the_loaders(syn_ds, layout):
     row, ep, spec = first_episode(syn_ds)
     loader = locodata.Loader(syn_ds, layout=layout, batch_size=1, normalize=False)
     want = loader.episodes_batch(np.array([row])).obs[0]

@@ -7,8 +7,9 @@ import pytest
 
 pytest.importorskip("torch")
 
-from locodata.sim.evaluate import commands_by_skill, evaluate, roles_of  # noqa: E402
 from tests_eval_helpers import TINY_WINDOW  # noqa: E402
+
+from locodata.sim.evaluate import commands_by_skill, evaluate, roles_of  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -129,7 +129,8 @@ def alias_bomb(old: bytes, rng: random.Random) -> bytes:
     doc[rng.choice(list(doc))] = "__BOMB__"
     lines = ["_lol:", '- &a ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]']
     names = "abcdefghi"
-    lines += [f"- &{n} [" + ", ".join([f"*{p}"] * 9) + "]" for p, n in zip(names, names[1:])]
+    for prev, name in zip(names, names[1:], strict=False):
+        lines.append(f"- &{name} [" + ", ".join([f"*{prev}"] * 9) + "]")
     body = yaml.safe_dump(doc, sort_keys=False).replace("__BOMB__", "*i")
     return ("\n".join(lines) + "\n" + body).encode()
 

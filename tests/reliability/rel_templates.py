@@ -157,7 +157,7 @@ def build_spec_templates(root: Path) -> dict[str, Template]:
         "robot.json": json.dumps(spec, indent=2),
         "robot.yaml": yaml.safe_dump(spec),
         "setting.yaml": yaml.safe_dump({"name": "mine", "flat": ["go1", "b2"], "stair": ["go1"],
-                                        "zero_shot": ["aliengo"], "stair_heights": [0.13],
+                                        "description": "fuzz", "stair_heights": [0.13],
                                         "episodes_per_group": 4}),
         "setting.json": json.dumps({"name": "mine2", "flat": ["a1"], "stair": ["b2"]}),
         "lerobot_mapping.yaml": yaml.safe_dump({

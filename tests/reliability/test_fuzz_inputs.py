@@ -46,7 +46,7 @@ def test_fuzz_spec_files(sandbox, spec_templates, work, reader):
 @pytest.mark.parametrize("kind", ["ours", "plain"])
 def test_fuzz_lerobot_import(sandbox, lerobot_template, work, kind):
     template = lerobot_template[kind]
-    base = sandbox.run("rel_targets:import_lerobot", str(template.root), str(work / "base"),
+    base = sandbox.run("rel_targets:import_lerobot", str(template.root), str(work / kind),
                        template.extra.get("mapping"))
     assert base.status == "ok" and not base.value["errors"], base.describe()
 

@@ -39,6 +39,13 @@ def _torchrun(nproc: int, *args: str, timeout: float = 300) -> subprocess.Comple
     return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
 
 
+def _failure(proc: subprocess.CompletedProcess) -> str:
+    """The error lines of a failed torchrun (its own summary hides the ranks' tracebacks)."""
+    lines = proc.stderr.splitlines()
+    errors = [ln for ln in lines if "Error" in ln or "error:" in ln]
+    return "\n".join(errors[:20] + ["--- stderr tail:"] + lines[-30:])
+
+
 def test_rank_shares_are_disjoint_and_batches_split_the_global_batch(ds):
     loaders = [dd.rank_loader(ds, layout="groq57", stats=ds.stats, batch=BATCH, seed=SEED,
                               rank=r, world_size=2) for r in range(2)]
@@ -61,7 +68,7 @@ def test_torchrun_two_ranks_equal_one_process_on_the_global_batch(ds, tmp_path):
     proc = _torchrun(2, "--data", str(ds.uri), "--out", str(run), "--steps", str(STEPS),
                      "--batch", str(BATCH), "--warmup", "1", "--seed", str(SEED),
                      "--log-every", "1", "--save-every", str(STEPS), "--json")
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.returncode == 0, _failure(proc)
     report = json.loads(proc.stdout.strip().splitlines()[-1])  # rank 0 alone prints
     metrics = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     config = json.loads((run / "config.json").read_text())["train"]
@@ -110,5 +117,5 @@ def test_distributed_setup_errors_are_one_line(monkeypatch):
 def test_torchrun_nccl_on_one_gpu_trains(ds, tmp_path):
     proc = _torchrun(1, "--data", str(ds.uri), "--out", str(tmp_path / "gpu"), "--steps", "2",
                      "--batch", "4", "--warmup", "1", "--device", "cuda", "--json")
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.returncode == 0, _failure(proc)
     assert json.loads(proc.stdout.strip().splitlines()[-1])["epochs"] == 2

@@ -152,3 +152,26 @@ def test_kill_loses_at_most_in_flight_episodes_and_resume_completes(reference, t
     assert main(argv + ["--resume"]) == 0
     assert locodata.validate(target, deep=True) == []
     assert_same(arrays(out)[1], arrays(target)[1])
+
+
+def test_mjcf_without_the_expected_joints_writes_nothing(tmp_path):
+    from locodata import robots
+    from locodata.models import ModelSource
+    from locodata.sim.model import build_spec
+
+    spec, _, _, _ = build_spec("go1", "flat")
+    for act in list(spec.actuators):
+        spec.delete(act)
+    for sensor in list(spec.sensors):
+        spec.delete(sensor)
+    for site in list(spec.sites):
+        spec.delete(site)
+    spec.joint("RR_knee").name = "rear_right_knee"
+    path = tmp_path / "robot.xml"
+    path.write_text(spec.to_xml())
+    robot = robots.get("go1").model_copy(update={
+        "id": "mjcf-go1", "model": ModelSource(kind="mjcf", path=str(path))})
+    out = tmp_path / "out"
+    with pytest.raises(locodata.LocoDataError, match=r"lacks joint\(s\) \['RR_knee'\]"):
+        collect(out, [robot], "flat", episodes=1, seconds=0.5)
+    assert not out.exists()

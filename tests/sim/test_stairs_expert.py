@@ -86,3 +86,37 @@ def test_support_triangle_helpers():
     assert triangle_margin(np.array([1.0, 1.0]), tri) < 0
     p = project_into_triangle(np.array([3.0, -1.0]), tri, inset=0.1)
     assert triangle_margin(p, tri) == pytest.approx(0.1, abs=1e-9)
+
+
+def test_compiled_kernels_match_the_numpy_reference():
+    from locodata.sim.experts import crawl_kernels as K
+    from locodata.sim.experts.crawl_geometry import MassModel
+    from locodata.sim.experts.crawl_stance import stance_forces
+    from locodata.sim.experts.kinematics import LegKinematics
+
+    robot = robots.get("stoch3")
+    legs = LegKinematics(robot)
+    rng = np.random.default_rng(0)
+    q = np.asarray(robot.default_joint_pos).reshape(4, 3) + rng.normal(0, 0.2, (4, 3))
+    feet = legs.forward(q)
+    out = np.empty((4, 3))
+    K.leg_forward(q, legs.hip, legs.lateral, legs.l1, legs.l2, out)
+    np.testing.assert_allclose(out, feet, atol=1e-12)
+    K.leg_inverse(feet, legs.hip, legs.lateral, legs.l1, legs.l2, legs.reach_min,
+                  legs.reach_max, out)
+    np.testing.assert_allclose(out, legs.inverse(feet), atol=1e-12)
+    jac = np.empty((4, 3, 3))
+    K.leg_jacobian(q, legs.lateral, legs.l1, legs.l2, jac)
+    np.testing.assert_allclose(jac, legs.jacobian(q), atol=1e-12)
+    mm = MassModel(robot, legs)
+    offset = np.empty(3)
+    K.com_offset(q, legs.hip, legs.lateral, legs.l1, legs.l2,
+                 np.array([mm.w_trunk, mm.w_hip, mm.w_thigh, mm.w_calf, mm.w_foot]), offset)
+    np.testing.assert_allclose(offset, mm.body_offset(q), atol=1e-12)
+    world = feet + np.array([0.0, 0.0, 0.5])
+    stance = np.array([True, False, True, True])
+    args = (world, stance, np.array([0.01, 0.0, 0.45]), robot.mass, rng.normal(0, 0.1, 3),
+            np.zeros(3), rng.normal(0, 0.2, 3), np.array([0.5, 1.0, 1.2]))
+    force = np.empty((4, 3))
+    K.stance_forces(*args, 4.0, 4.0, 0.5, 1e-4, force)
+    np.testing.assert_allclose(force, stance_forces(*args), atol=1e-9)

@@ -14,11 +14,12 @@ Example:
     >>> from locodata import robots
     >>> from locodata.sim.terrains import make_terrain
     >>> model = ClearanceModel(robots.get("go1"), make_terrain("flat"))
-    >>> base = np.array([[0.0, 0.0, 0.30]]); rot = np.eye(3)[None]
-    >>> feet = np.array([[0.15, 0.12, 0.02]]); legs = np.array([0])
-    >>> gap, violation = model.evaluate(base, rot, feet, legs)
-    >>> bool(gap[0] > 0.05), float(violation[0])
-    (True, 0.0)
+    >>> base = np.array([[0.0, 0.0, 0.30]] * 2); rot = np.eye(3)[None].repeat(2, 0)
+    >>> under_hip, far_ahead = [0.15, 0.12, 0.02], [0.45, 0.12, 0.02]
+    >>> gap, violation = model.evaluate(base[:1], rot[:1], np.array([under_hip]), np.array([0]))
+    >>> gap2, violation2 = model.evaluate(base[:1], rot[:1], np.array([far_ahead]), np.array([0]))
+    >>> bool(gap[0] > gap2[0]), float(violation[0]), bool(violation2[0] > 0)
+    (True, 0.0, True)
 """
 
 from __future__ import annotations

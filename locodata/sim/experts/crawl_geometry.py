@@ -181,12 +181,18 @@ class StairGeometry:
         return float(min(bands[below][-1, 1], hi))
 
     def next_tread_limit(self, x: float, treads: int = 1) -> float:
-        """Largest safe x at most ``treads`` treads above the one under x (inf off stairs)."""
+        """Largest safe x at most ``treads`` treads above the one under x (inf off stairs).
+
+        On the top landing the limit is ``treads`` tread lengths ahead of x.
+        """
         if not self.is_stairs:
             return math.inf
         bands = self.bands()
         k = int(np.searchsorted(self.risers, x, side="right"))
-        return float(bands[min(k + treads, len(bands) - 1), 1])
+        if k + treads >= len(bands) - 1:
+            # onto or along the top landing: no further than ``treads`` tread lengths
+            return float(max(bands[-1, 0], x + treads * self.tread))
+        return float(bands[k + treads, 1])
 
     def riser_ahead(self, x: float) -> float:
         """x of the first riser strictly ahead of x (inf past the last one)."""

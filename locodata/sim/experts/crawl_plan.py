@@ -50,8 +50,8 @@ class PlannerSettings:
 
     stride: float = 0.30
     lead: float = 0.625
-    front_margin: float = 0.03
-    back_margin: float = 0.06
+    front_margin: float = 0.04
+    back_margin: float = 0.08
     rear_front_margin: float | None = None
     rear_back_margin: float | None = None
     inset: float = 0.05
@@ -69,12 +69,14 @@ class PlannerSettings:
     search_pitch: float = 15.0
     clearance_cap: float = 0.02
     progress_bonus: float = 0.01
-    search: bool = True
-    max_reach: float = 0.45
+    search: bool = False
+    max_reach: float = 0.55
     max_ahead: float = 0.3
     max_treads: int = 1
     snap_forward: bool = False
     lift: float = 0.03
+    reach_backoff: float = 0.2
+    calf_slope: float = 0.0
     reach_swing: float = 0.28
 
 
@@ -147,11 +149,14 @@ class CrawlPlanner:
 
     # ------------------------------------------------------------------------- footholds
     def foothold_candidates(self, nominal: float, current: float, hip: float,
-                            leg: int = 0) -> np.ndarray:
+                            leg: int = 0, hip_z: float | None = None,
+                            y: float = 0.0) -> np.ndarray:
         """Foothold x candidates for a foot at ``current`` whose nominal target is ``nominal``.
 
         Without the search, the single safe x nearest to the nominal one, at most
-        ``max_reach`` leg lengths ahead of the hip.
+        ``max_reach`` leg lengths ahead of the hip and, given the hip height ``hip_z``, at
+        most ``calf_slope`` times the hip's height above that foothold ahead of the hip
+        (further ahead the backward-bent knee lays the calf flat onto the nosing behind).
         """
         s = self.s
         stairs = self.stairs if leg < 2 else self.rear_stairs
@@ -161,6 +166,12 @@ class CrawlPlanner:
             hi = min(hip + s.max_reach * self.leg, one_tread)
             if s.snap_forward:
                 lo, hi = max(lo, nominal), one_tread
+            if hip_z is not None and s.calf_slope > 0 and stairs.is_stairs and hi > lo:
+                xs = np.arange(lo, hi + 1e-9, 0.005)
+                ground = self.terrain.ground_height(xs, np.full(xs.shape, y)) + self.radius
+                ok = xs - hip <= s.calf_slope * (hip_z - ground)
+                if ok.any() and not ok.all():
+                    hi = float(xs[ok].max())
             return np.array([stairs.choose(nominal, lo, hi)])
         lo = current + s.min_progress
         hi = min(current + s.max_step * s.stride, one_tread)
@@ -190,17 +201,48 @@ class CrawlPlanner:
         g = window_ground(self.terrain, xs, ys, 0.5 * self.s.pitch_window)
         return self.s.pitch_fraction * math.atan2(float(g[0] - g[1]), front - rear)
 
-    def _reach_shift(self, base_xy: np.ndarray, z: float, pitch: float, heading: float,
-                     feet: np.ndarray) -> float:
-        """Vertical shift keeping every hip-foot distance within the reach bounds."""
+    def _nominal_pose(self, base_xy: np.ndarray, feet: np.ndarray,
+                      heading: float) -> tuple[float, float]:
+        """(pitch, height): the terrain slope, and ``height_factor · h0`` above the feet's
+        mean height carried along that slope to the trunk's position."""
+        h = np.array([math.cos(heading), math.sin(heading)])
+        pitch = self.terrain_pitch(base_xy, heading)
+        behind = float((base_xy - feet[:, :2].mean(0)) @ h)
+        z = float(feet[:, 2].mean()) + self.s.height_factor * self.h0 + math.tan(pitch) * behind
+        return pitch, z
+
+    def _rule_pose(self, centre: np.ndarray, after: np.ndarray, current: np.ndarray, leg: int,
+                   support: np.ndarray, com_offset: np.ndarray,
+                   heading: float) -> tuple[np.ndarray, float, float]:
+        """CoM, height and pitch without the search: the footholds' centre projected into the
+        support triangle, moved back along the heading (up to ``reach_backoff``) until every
+        foot, the lift-off point included, can be within reach at some height."""
+        h = np.array([math.cos(heading), math.sin(heading)])
+        feet = np.concatenate([after, [current]])
+        legs = np.array([0, 1, 2, 3, leg])
+        best, best_gap = None, -math.inf
+        for back in np.arange(0.0, self.s.reach_backoff + 1e-9, 0.02):
+            com = project_into_triangle(centre - back * h, support, self.s.inset)
+            base_xy = com - com_offset[:2]
+            pitch, z = self._nominal_pose(base_xy, after, heading)
+            lo, hi = self._reach_interval(base_xy, z, pitch, heading, feet, legs)
+            if lo <= hi:
+                return com, z + min(max(0.0, lo), hi), pitch
+            if hi - lo > best_gap:
+                best, best_gap = (com, z + 0.5 * (lo + hi), pitch), hi - lo
+        assert best is not None
+        return best
+
+    def _reach_interval(self, base_xy: np.ndarray, z: float, pitch: float, heading: float,
+                        feet: np.ndarray, legs: np.ndarray) -> tuple[float, float]:
+        """Range of vertical shifts keeping every hip-foot distance within reach."""
         rot = yaw_pitch_matrices(heading, np.array([pitch]))[0]
-        hips = np.array([base_xy[0], base_xy[1], z]) + self.model.thigh_body @ rot.T
-        lo, hi = height_interval(hips, feet, *self.model.reach)
-        return min(max(0.0, lo), hi) if lo <= hi else 0.5 * (lo + hi)
+        hips = np.array([base_xy[0], base_xy[1], z]) + self.model.thigh_body[legs] @ rot.T
+        return height_interval(hips, feet, *self.model.reach)
 
     # ------------------------------------------------------------------------------ plan
     def plan(self, anchors: np.ndarray, leg: int, heading: float, base_now: np.ndarray,
-             com_offset: np.ndarray, centre_line: float) -> StepPlan:
+             com_offset: np.ndarray, centre_line: float, pitch_now: float = 0.0) -> StepPlan:
         """Plan the step of ``leg`` with the others standing on ``anchors`` (4, 3).
 
         Args:
@@ -210,6 +252,7 @@ class CrawlPlanner:
             base_now: current trunk reference (the nominal foothold is relative to its hip).
             com_offset: CoM minus trunk centre (world).
             centre_line: lateral coordinate (across the heading) of the feet's centre line.
+            pitch_now: current trunk reference pitch (for the hip height).
         """
         s = self.s
         h = np.array([math.cos(heading), math.sin(heading)])
@@ -222,7 +265,8 @@ class CrawlPlanner:
         along_now = float(current[:2] @ h)
         y_foot = centre_line + float(self.nominal_y[leg])
         best: StepPlan | None = None
-        for x in self.foothold_candidates(nominal, along_now, hip_x, leg):
+        hip_z = float(base_now[2]) + math.sin(pitch_now) * float(self.hip[leg, 0])
+        for x in self.foothold_candidates(nominal, along_now, hip_x, leg, hip_z, y_foot):
             xy = x * h + y_foot * across
             ground = float(self.terrain.ground_height(xy[0], xy[1]))
             foothold = np.array([xy[0], xy[1], ground + self.radius])
@@ -231,15 +275,14 @@ class CrawlPlanner:
             centre = after[:, :2].mean(0) + s.forward_bias * h
             path = swing_waypoints(self.terrain, self.stairs, current, foothold, self.radius,
                                    s.clearance, s.lift, 0.0)
-            pitch0 = self.terrain_pitch(centre - com_offset[:2], heading)
-            # height above the feet's mean, carried along the slope to the body's position
-            behind = float((centre - com_offset[:2] - after[:, :2].mean(0)) @ h)
-            z0 = (float(after[:, 2].mean()) + s.height_factor * self.h0
-                  + math.tan(pitch0) * behind)
-            if not s.search:
-                z0 += self._reach_shift(centre - com_offset[:2], z0, pitch0, heading, after)
-            coms = np.array([project_into_triangle(centre + d * h, support, s.inset)
-                             for d in self.dx])
+            if s.search:
+                pitch0, z0 = self._nominal_pose(centre - com_offset[:2], after, heading)
+                coms = np.array([project_into_triangle(centre + d * h, support, s.inset)
+                                 for d in self.dx])
+            else:
+                com, z0, pitch0 = self._rule_pose(centre, after, current, leg, support,
+                                                  com_offset, heading)
+                coms = com[None]
             margins = np.array([triangle_margin(c, support) for c in coms])
             n_pose = self._zz.size
             base = np.empty((self.dx.size * n_pose, 3))

@@ -1,5 +1,8 @@
 """Stance foot forces for the crawl: gravity plus damping, least squares, friction-limited.
 
+This is the numpy reference of :func:`locodata.sim.experts.crawl_kernels.stance_forces`,
+which the expert runs every control step (tests check both agree).
+
 The crawl's stance is kinematic (stance feet are world anchors reached by IK from the body
 reference); on top of it each stance leg gets the torque ``-Jᵀf`` of a foot force ``f``
 that, summed over the stance feet, holds the weight and damps the trunk:

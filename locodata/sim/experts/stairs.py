@@ -3,25 +3,30 @@
 One leg moves at a time, in the order RL, FL, RR, FR (the seed picks which comes first).
 Each leg step is plan → shift → settle → swing → load:
 
-- **plan**: the foothold is ``lead · stride`` ahead of the leg's hip in the trunk reference,
-  snapped forward into the safe band of a tread (clear of the nosing behind and of the next
-  riser, see :class:`~locodata.sim.experts.crawl_geometry.StairGeometry`). The body target
-  puts the CoM at the centre of the four footholds projected into the other three feet's
-  support triangle inset by ``inset``; its pitch is the terrain slope between averaging
-  windows under the front and rear hips; its height is the mean foothold plus
-  ``height_factor · h0``, clamped so every hip-foot distance stays within the reach bounds.
-- **shift**: minimum-jerk move of the body reference, with a duration that keeps the ZMP
-  inside ``zmp_fraction`` of the inset.
+- **plan** (:class:`~locodata.sim.experts.crawl_plan.CrawlPlanner`): the foothold is
+  ``lead · stride`` ahead of the leg's hip, moved to the nearest safe x of a tread (clear of
+  the nosing behind and of the next riser, see
+  :class:`~locodata.sim.experts.crawl_geometry.StairGeometry`), at most ``max_reach`` leg
+  lengths ahead of the hip and at most one tread up. The body target puts the CoM at the
+  centre of the four footholds projected into the other three feet's support triangle inset
+  by ``inset``; its pitch is the terrain slope between averaging windows under the front and
+  rear hips; its height is ``height_factor · h0`` above the feet's mean height carried along
+  that slope to the trunk, shifted so every hip-foot distance (lift-off point included)
+  stays within the reach bounds, the CoM moved back along the heading when no height can.
+- **shift**: minimum-jerk move of the CoM reference, with a duration that keeps the ZMP
+  inside ``zmp_fraction`` of the inset; a slow integral pulls the measured CoM onto it.
 - **settle**: lift only once the measured CoM margin, the body speed and the load on the
   three stance feet say the robot stands on them.
-- **swing** (world frame): lift vertically above the highest ground under the path, move
-  across, descend below the foothold until contact. An early contact raises the apex and
-  retries.
+- **swing** (world frame, :func:`~locodata.sim.experts.crawl_plan.swing_waypoints`): lift a
+  little, climb diagonally to just short of the riser ahead at an apex clearing the ground
+  ahead, move across, descend below the foothold until contact. An early contact raises the
+  apex and retries; a CoM leaving the support triangle aborts the swing (foot straight down).
 - **load**: hold the new foothold for ``load_time`` before the next leg.
 
-Stance is kinematic (world anchors by IK from the body reference) plus the ``-Jᵀf``
-feed-forward of :func:`~locodata.sim.experts.crawl_stance.stance_forces`. All per-leg work
-is vectorised numpy over four legs.
+Stance is kinematic (fixed world anchors by IK from the body reference) plus the ``-Jᵀf``
+feed-forward of least-squares foot forces for gravity and damping
+(:mod:`~locodata.sim.experts.crawl_stance`). The per-step work is one numba kernel
+(:mod:`~locodata.sim.experts.crawl_kernels`); the planner runs once per leg step.
 
 Example:
     >>> from locodata.sim import LocoEnv, make_expert
@@ -40,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from locodata.models import RobotSpec
+from locodata.sim.experts import crawl_kernels as K
 from locodata.sim.experts import register_expert
 from locodata.sim.experts.base import Expert
 from locodata.sim.experts.crawl_geometry import (
@@ -54,7 +60,7 @@ from locodata.sim.experts.crawl_plan import (
     StepPlan,
     swing_waypoints,
 )
-from locodata.sim.experts.crawl_stance import GRAVITY, stance_forces
+from locodata.sim.experts.crawl_stance import GRAVITY
 from locodata.sim.experts.kinematics import LegKinematics
 from locodata.sim.model import CONTROL_DT
 from locodata.sim.terrains import Terrain, make_terrain
@@ -107,7 +113,7 @@ class CrawlParams(PlannerSettings):
     com_correction: float = 0.05
     damping_v: float = 4.0
     damping_w: float = 4.0
-    skip_infeasible: bool = True
+    skip_infeasible: bool = False
     feasible_score: float = 0.0
 
 
@@ -147,7 +153,11 @@ class StairsExpert(Expert):
         self.robot = robot
         self.terrain = make_terrain(terrain)
         self.legs = LegKinematics(robot)
-        self.mass_model = MassModel(robot, self.legs)
+        mm = MassModel(robot, self.legs)
+        self._mass_weights = np.array([mm.w_trunk, mm.w_hip, mm.w_thigh, mm.w_calf, mm.w_foot])
+        self._offset = np.zeros(3)
+        self._action = np.zeros(12)
+        self._zero3 = np.zeros(3)
         self.leg = float(robot.leg_length)
         self.mass = float(robot.mass)
         self.radius = float(robot.foot_radius)
@@ -197,8 +207,12 @@ class StairsExpert(Expert):
         self._feet, self._force, self._base, self._rot, self._v = feet, force, base, rot, v_world
         if not self._initialized:
             self._q_des = q.copy()
-        self._com = base + rot @ self.mass_model.body_offset(q)
-        self._com_offset = rot @ self.mass_model.body_offset(self._q_des)
+        lg = self.legs
+        K.com_offset(q, lg.hip, lg.lateral, lg.l1, lg.l2, self._mass_weights, self._offset)
+        self._com = base + rot @ self._offset
+        K.com_offset(self._q_des, lg.hip, lg.lateral, lg.l1, lg.l2, self._mass_weights,
+                     self._offset)
+        self._com_offset = rot @ self._offset
         if not self._initialized:
             self._initialize(base, rot, feet)
         stance = ~self.in_swing
@@ -214,21 +228,16 @@ class StairsExpert(Expert):
 
         p_ref, pitch_ref = self._reference(self.t + dt)
         rot_ref = yaw_pitch_matrix(self.yaw, pitch_ref)
-        p_pred = base + v_world * dt
-        stance_body = (self.anchor - p_ref) @ rot_ref
-        feet_body = stance_body
-        if self.in_swing.any():
-            swing_body = (self._swing_point(self.t + dt) - p_pred) @ rot
-            feet_body = np.where(self.in_swing[:, None], swing_body, stance_body)
-        q_target = self.legs.inverse(feet_body)
-        self._q_des = q_target.copy()
-        f_world = stance_forces(feet, stance, self._com, self.mass, v_world, self.ref_vel,
-                                omega, self.inertia, c_v=self.params.damping_v,
-                                c_w=self.params.damping_w)
-        f_body = f_world @ rot
-        tau = -np.einsum("lij,li->lj", self.legs.jacobian(q), f_body)
-        q_target += tau / self.kp
-        return (q_target.reshape(12) - self.q_default) * self.inv_scale
+        swing_point = (self._swing_point(self.t + dt) if self.in_swing.any()
+                       else self._zero3)
+        p = self.params
+        lg = self.legs
+        K.crawl_action(q, rot, rot_ref, base, v_world, omega, feet, p_ref, self.ref_vel,
+                       self.anchor, self.in_swing, stance, swing_point, self._com, lg.hip,
+                       lg.lateral, lg.l1, lg.l2, lg.reach_min, lg.reach_max, self.kp,
+                       self.q_default, self.inv_scale, self.mass, self.inertia, p.damping_v,
+                       p.damping_w, 0.5, dt, self._action, self._q_des)
+        return self._action.copy()
 
     # -------------------------------------------------------------------------- phases
     def _advance(self, dt: float) -> None:
@@ -284,7 +293,7 @@ class StairsExpert(Expert):
             k = (self.k + skip) % 4
             leg = CRAWL_ORDER[k]
             plan = self.planner.plan(self.anchor, leg, self.heading, p_now, offset,
-                                     centre_line)
+                                     centre_line, pitch_now)
             if best is None or plan.score > best[0].score:
                 best = (plan, leg, k)
             if plan.score >= self.params.feasible_score:

@@ -1,0 +1,230 @@
+"""Compiled (numba) per-step work of the crawl: CoM offset, IK, Jacobians, stance forces, action.
+
+The crawl's state machine and planner run in Python at phase changes only; everything done at
+every 50 Hz control step is here, so one ``act`` costs tens of microseconds instead of the
+~1 ms of small numpy operations. The leg convention is that of
+:class:`~locodata.sim.experts.kinematics.LegKinematics` (tests check both agree).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from locodata.sim.kernels import njit
+
+GRAVITY = 9.81
+
+
+@njit
+def leg_forward(q, hip, lateral, l1, l2, out):
+    """Foot positions (4, 3) in the trunk frame for joint angles q (4, 3)."""
+    for leg in range(4):
+        q0, q1, q2 = q[leg, 0], q[leg, 1], q[leg, 2]
+        x = -l1 * math.sin(q1) - l2 * math.sin(q1 + q2)
+        z = -l1 * math.cos(q1) - l2 * math.cos(q1 + q2)
+        c0, s0 = math.cos(q0), math.sin(q0)
+        y = lateral[leg]
+        out[leg, 0] = hip[leg, 0] + x
+        out[leg, 1] = hip[leg, 1] + y * c0 - z * s0
+        out[leg, 2] = hip[leg, 2] + y * s0 + z * c0
+
+
+@njit
+def com_offset(q, hip, lateral, l1, l2, weights, out):
+    """CoM minus trunk centre (trunk frame); ``weights`` = trunk, hip, thigh, calf, foot shares."""
+    w_trunk, w_hip, w_thigh, w_calf, w_foot = (weights[0], weights[1], weights[2], weights[3],
+                                               weights[4])
+    total = w_trunk + 4.0 * (w_hip + w_thigh + w_calf + w_foot)
+    acc = np.zeros(3)
+    for leg in range(4):
+        q0, q1, q2 = q[leg, 0], q[leg, 1], q[leg, 2]
+        c0, s0 = math.cos(q0), math.sin(q0)
+        lat = lateral[leg]
+        kx, kz = -l1 * math.sin(q1), -l1 * math.cos(q1)
+        fx = kx - l2 * math.sin(q1 + q2)
+        fz = kz - l2 * math.cos(q1 + q2)
+        knee = (kx, lat * c0 - kz * s0, lat * s0 + kz * c0)
+        foot = (fx, lat * c0 - fz * s0, lat * s0 + fz * c0)
+        thigh0 = (0.0, lat * c0, lat * s0)
+        for i in range(3):
+            acc[i] += (w_hip * 0.5 * thigh0[i] + w_thigh * 0.5 * (thigh0[i] + knee[i])
+                       + w_calf * 0.5 * (knee[i] + foot[i]) + w_foot * foot[i]
+                       + (w_hip + w_thigh + w_calf + w_foot) * hip[leg, i])
+    for i in range(3):
+        out[i] = acc[i] / total
+
+
+@njit
+def leg_inverse(feet, hip, lateral, l1, l2, reach_min, reach_max, out):
+    """Joint angles (4, 3) putting the feet at ``feet`` (trunk frame), clamped to reach."""
+    for leg in range(4):
+        px = feet[leg, 0] - hip[leg, 0]
+        py = feet[leg, 1] - hip[leg, 1]
+        pz = feet[leg, 2] - hip[leg, 2]
+        d = lateral[leg]
+        r2 = py * py + pz * pz
+        zp = -math.sqrt(max(r2 - d * d, reach_min * reach_min))
+        q0 = math.atan2(pz, py) - math.atan2(zp, d)
+        q0 = (q0 + math.pi) % (2.0 * math.pi) - math.pi
+        dist = math.sqrt(px * px + zp * zp)
+        scale = min(max(dist, reach_min), reach_max) / max(dist, 1e-9)
+        x = px * scale
+        zp = zp * scale
+        cos_knee = (x * x + zp * zp - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
+        q2 = -math.acos(min(max(cos_knee, -1.0), 1.0))
+        a = l1 + l2 * math.cos(q2)
+        b = l2 * math.sin(q2)
+        out[leg, 0] = q0
+        out[leg, 1] = math.atan2(-x, -zp) - math.atan2(b, a)
+        out[leg, 2] = q2
+
+
+@njit
+def leg_jacobian(q, lateral, l1, l2, out):
+    """Foot Jacobians (4, 3, 3): d foot (trunk frame) / d (q0, q1, q2)."""
+    for leg in range(4):
+        q0, q1, q2 = q[leg, 0], q[leg, 1], q[leg, 2]
+        s1, c1 = math.sin(q1), math.cos(q1)
+        s12, c12 = math.sin(q1 + q2), math.cos(q1 + q2)
+        x = -l1 * s1 - l2 * s12
+        z = -l1 * c1 - l2 * c12
+        c0, s0 = math.cos(q0), math.sin(q0)
+        y = lateral[leg]
+        out[leg, 0, 0] = 0.0
+        out[leg, 1, 0] = -y * s0 - z * c0
+        out[leg, 2, 0] = y * c0 - z * s0
+        out[leg, 0, 1] = z
+        out[leg, 1, 1] = x * s0
+        out[leg, 2, 1] = -x * c0
+        out[leg, 0, 2] = -l2 * c12
+        out[leg, 1, 2] = -l2 * s12 * s0
+        out[leg, 2, 2] = l2 * s12 * c0
+
+
+@njit
+def _solve(a, b):
+    """Solve a x = b (small dense, Gaussian elimination with partial pivoting)."""
+    n = b.shape[0]
+    m = a.copy()
+    x = b.copy()
+    for col in range(n):
+        piv = col
+        for r in range(col + 1, n):
+            if abs(m[r, col]) > abs(m[piv, col]):
+                piv = r
+        if piv != col:
+            for c in range(n):
+                m[col, c], m[piv, c] = m[piv, c], m[col, c]
+            x[col], x[piv] = x[piv], x[col]
+        inv = 1.0 / m[col, col]
+        for r in range(col + 1, n):
+            f = m[r, col] * inv
+            if f != 0.0:
+                for c in range(col, n):
+                    m[r, c] -= f * m[col, c]
+                x[r] -= f * x[col]
+    for r in range(n - 1, -1, -1):
+        acc = x[r]
+        for c in range(r + 1, n):
+            acc -= m[r, c] * x[c]
+        x[r] = acc / m[r, r]
+    return x
+
+
+@njit
+def stance_forces(feet, stance, com, mass, v, v_ref, omega, inertia, c_v, c_w, mu, ridge, out):
+    """World ground reaction forces (4, 3); see :mod:`locodata.sim.experts.crawl_stance`."""
+    for i in range(4):
+        for j in range(3):
+            out[i, j] = 0.0
+    idx = np.empty(4, np.int64)
+    n = 0
+    for i in range(4):
+        if stance[i]:
+            idx[n] = i
+            n += 1
+    if n == 0:
+        return
+    a = np.zeros((5, 3 * n))
+    b = np.empty(5)
+    b[0] = -c_v * mass * (v[0] - v_ref[0])
+    b[1] = -c_v * mass * (v[1] - v_ref[1])
+    b[2] = mass * GRAVITY - c_v * mass * (v[2] - v_ref[2])
+    b[3] = -c_w * inertia[0] * omega[0]
+    b[4] = -c_w * inertia[1] * omega[1]
+    for k in range(n):
+        rx = feet[idx[k], 0] - com[0]
+        ry = feet[idx[k], 1] - com[1]
+        rz = feet[idx[k], 2] - com[2]
+        for j in range(3):
+            a[j, 3 * k + j] = 1.0
+        # moment rows (x, y) of r × f
+        a[3, 3 * k + 1], a[3, 3 * k + 2] = -rz, ry
+        a[4, 3 * k + 0], a[4, 3 * k + 2] = rz, -rx
+    ata = np.zeros((3 * n, 3 * n))
+    for r in range(3 * n):
+        for c in range(3 * n):
+            acc = 0.0
+            for i in range(5):
+                acc += a[i, r] * a[i, c]
+            ata[r, c] = acc
+        ata[r, r] += ridge
+    atb = np.zeros(3 * n)
+    for r in range(3 * n):
+        acc = 0.0
+        for i in range(5):
+            acc += a[i, r] * b[i]
+        atb[r] = acc
+    f = _solve(ata, atb)
+    for k in range(n):
+        fx, fy, fz = f[3 * k], f[3 * k + 1], max(f[3 * k + 2], 0.0)
+        horiz = math.sqrt(fx * fx + fy * fy)
+        limit = mu * fz
+        shrink = limit / max(horiz, 1e-9) if horiz > limit else 1.0
+        out[idx[k], 0] = fx * shrink
+        out[idx[k], 1] = fy * shrink
+        out[idx[k], 2] = fz
+
+
+@njit
+def crawl_action(q, rot, rot_ref, base, v_world, omega_world, feet, p_ref, ref_vel, anchors,
+                 in_swing, force_stance, swing_point, com, hip, lateral, l1, l2, reach_min,
+                 reach_max, kp, q_default, inv_scale, mass, inertia, c_v, c_w, mu, dt, action,
+                 q_des):
+    """The action (12,) of one control step; also writes the IK target ``q_des`` (4, 3).
+
+    Stance feet are their world anchors seen from the reference trunk pose; the swing foot is
+    its world target seen from the predicted trunk pose; the legs in ``force_stance`` add
+    ``-Jᵀf/kp`` of :func:`stance_forces` on the measured feet ``feet`` (4, 3, world).
+    """
+    feet_body = np.empty((4, 3))
+    pred = np.empty(3)
+    for i in range(3):
+        pred[i] = base[i] + v_world[i] * dt
+    for leg in range(4):
+        for i in range(3):
+            acc = 0.0
+            for j in range(3):
+                if in_swing[leg]:
+                    acc += rot[j, i] * (swing_point[j] - pred[j])
+                else:
+                    acc += rot_ref[j, i] * (anchors[leg, j] - p_ref[j])
+            feet_body[leg, i] = acc
+    leg_inverse(feet_body, hip, lateral, l1, l2, reach_min, reach_max, q_des)
+    stance = force_stance
+    f_world = np.empty((4, 3))
+    stance_forces(feet, stance, com, mass, v_world, ref_vel, omega_world, inertia, c_v,
+                  c_w, mu, 1e-4, f_world)
+    jac = np.empty((4, 3, 3))
+    leg_jacobian(q, lateral, l1, l2, jac)
+    for leg in range(4):
+        fb = np.empty(3)
+        for i in range(3):
+            fb[i] = rot[0, i] * f_world[leg, 0] + rot[1, i] * f_world[leg, 1] \
+                + rot[2, i] * f_world[leg, 2]
+        for j in range(3):
+            tau = -(jac[leg, 0, j] * fb[0] + jac[leg, 1, j] * fb[1] + jac[leg, 2, j] * fb[2])
+            target = q_des[leg, j] + (tau / kp[leg, j] if stance[leg] else 0.0)
+            action[3 * leg + j] = (target - q_default[3 * leg + j]) * inv_scale
