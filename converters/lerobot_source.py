@@ -280,6 +280,8 @@ def _read_tasks(path: Path) -> list[str]:
         raise FormatError(f"{path}: unreadable task table ({_one_line(exc)})") from None
     if "task_index" not in frame.columns:
         raise FormatError(f"{path}: missing column 'task_index'")
+    if not pd.api.types.is_integer_dtype(frame["task_index"]):
+        raise FormatError(f"{path}: task_index must hold integers")
     frame = frame.sort_values("task_index")
     if not np.array_equal(frame["task_index"].to_numpy(), np.arange(len(frame))):
         raise FormatError(f"{path}: task_index must run 0..{len(frame) - 1}")

@@ -46,6 +46,20 @@ class _DatasetManifest(BaseModel):
     license: str = "CC-BY-4.0"
     extra: dict[str, Any] = Field(default_factory=dict)
 
+    @field_validator("features")
+    @classmethod
+    def _format_features(cls, v: dict[str, FeatureSpec]) -> dict[str, FeatureSpec]:
+        from locodata.features import FRAME_COLUMNS, REQUIRED_FEATURES
+
+        for name, want in REQUIRED_FEATURES.items():
+            have = v.get(name)
+            if have is None or (have.dtype, have.shape) != (want.dtype, want.shape):
+                raise ValueError(f"required feature '{name}' is missing or misshaped")
+        for name in v:
+            if name in FRAME_COLUMNS or not name.isidentifier():
+                raise ValueError(f"'{name}' cannot be a feature name")
+        return v
+
 
 class _EpisodeRecord(BaseModel):
     """The episode record fields an import relies on."""

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from locodata.errors import LocoDataError
 from locodata.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
 from locodata.models import RobotSpec
 
@@ -244,6 +245,12 @@ def load_mapping(mapping: str | os.PathLike | dict[str, Any]) -> TopicMapping:
                                 ("dataset", dataset, _DATASET_KEYS)):
         if not isinstance(value, dict) or set(value) - allowed:
             raise _fail(where, f"'{key}' may only hold {sorted(allowed)}")
+    try:
+        from locodata.terrain import TerrainSpec
+
+        TerrainSpec.parse(episode.get("terrain", "flat"))
+    except LocoDataError as exc:
+        raise _fail(where, f"episode.terrain: {exc}") from None
     try:
         max_gap = float(data.get("max_gap", 0.25))
     except (TypeError, ValueError):

@@ -52,6 +52,9 @@ class TerrainSpec:
     @classmethod
     def parse(cls, text: str) -> TerrainSpec:
         """Parse a terrain string; raises :class:`TerrainError` with the accepted syntax."""
+        if not isinstance(text, str):
+            raise TerrainError(f"terrain must be a string like 'flat' or 'stairs:0.13', got"
+                               f" {type(text).__name__} {text!r:.40}")
         item = text.strip().lower()
         head, *rest = item.split(":")
         options = {}

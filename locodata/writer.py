@@ -263,9 +263,14 @@ class DatasetWriter:
                 f"begin_episode: robot '{robot_id}' is not declared (add_robot it first)"
             )
         t = terrain if isinstance(terrain, TerrainSpec) else TerrainSpec.parse(terrain)
-        cmd = [float(c) for c in command]
+        try:
+            cmd = [float(c) for c in command]
+        except (TypeError, ValueError):
+            raise WriterError(f"begin_episode: command must be 3 finite numbers, got"
+                              f" {command!r:.60}") from None
         if len(cmd) != 3 or not all(np.isfinite(cmd)):
             raise WriterError(f"begin_episode: command must be 3 finite numbers, got {cmd}")
+        _check_episode_fields(skill, expert, seed, perturbation, extra)
         self._current = _Episode(
             record={
                 "robot_id": robot_id,
@@ -486,6 +491,27 @@ class DatasetWriter:
 
 
 # ----------------------------------------------------------------------------- module level
+def _check_episode_fields(skill: Any, expert: Any, seed: Any, perturbation: Any,
+                          extra: Any) -> None:
+    """Refuse episode metadata the episodes table cannot store, naming the field."""
+    if skill is not None and not isinstance(skill, str):
+        raise WriterError(f"begin_episode: skill must be a string, got {type(skill).__name__}")
+    if not isinstance(expert, str):
+        raise WriterError(f"begin_episode: expert must be a string, got {type(expert).__name__}")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer)
+                             or not -(2**63) <= int(seed) < 2**63):
+        raise WriterError(f"begin_episode: seed must be a 64-bit integer or None, got {seed!r:.40}")
+    for name, value in (("perturbation", perturbation), ("extra", extra)):
+        if value is None:
+            continue
+        try:
+            if not isinstance(value, dict):
+                raise TypeError
+            json.dumps(value)
+        except (TypeError, ValueError, RecursionError):
+            raise WriterError(f"begin_episode: {name} must be a JSON object") from None
+
+
 def _cast_checked(arr: np.ndarray, dtype: np.dtype, name: str, first_step: int) -> np.ndarray:
     """Cast ``[T, ...]`` values to the feature's dtype, refusing non-finite floats and values
     the cast would change (fractions or out-of-range numbers into ints, overflow to inf)."""

@@ -56,7 +56,7 @@ class Scale:
 #: ``demo``: minutes on a laptop; ``small``: about two hours on a 2-core CPU for settings 1-5;
 #: ``paper``: the paper's batch and model on enough data for a GPU box.
 SCALES: dict[str, Scale] = {
-    "demo": Scale("demo", flat_episodes=6, flat_seconds=20.0, stair_episodes=4,
+    "demo": Scale("demo", flat_episodes=6, flat_seconds=60.0, stair_episodes=4,
                   stair_seconds=90.0, train_steps=100, train_batch=64, warmup=10,
                   model={"emb_dim": 32, "gru_hidden": 32, "mlp_hidden": 128}, window=50,
                   stair_heights=(0.13,), stair_noise=0.05, eval_robots="go1,stoch3,aliengo,b1",
