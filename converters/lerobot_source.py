@@ -38,10 +38,12 @@ def _one_line(exc: BaseException) -> str:
 def read_parquet(path: Path, what: str, columns: list[str] | None = None) -> pa.Table:
     """Read a parquet file; a missing, truncated or corrupt file is one FormatError line."""
     try:
-        return pq.read_table(path, columns=columns)
+        table = pq.read_table(path, columns=columns)
+        table.validate(full=True)  # e.g. strings that are not UTF-8
+        return table
     except FileNotFoundError:
         raise FormatError(f"{path}: {what} is missing") from None
-    except (pa.ArrowException, OSError) as exc:
+    except (pa.ArrowException, OSError, ValueError) as exc:  # ValueError: bad UTF-8 names
         raise FormatError(f"{path}: unreadable {what} ({_one_line(exc)})") from None
 
 
@@ -112,6 +114,9 @@ class LeRobotSource:
                 raise FormatError(
                     f"{path}: {len(table)} rows, the episodes table puts {expected} frames in it"
                 )
+            for key in ("index", "episode_index"):
+                if not pa.types.is_integer(table.schema.field(key).type) or table[key].null_count:
+                    raise FormatError(f"{path}: column '{key}' must hold integers without nulls")
             index = table["index"].to_numpy()
             first = int(starts[eps[0]])
             if not np.array_equal(index, np.arange(first, first + len(table))):
@@ -275,7 +280,9 @@ def _read_tasks(path: Path) -> list[str]:
     if not path.exists():
         raise FormatError(f"{path}: task table is missing")
     try:
-        frame = pd.read_parquet(path)
+        table = pq.read_table(path)
+        table.validate(full=True)  # e.g. task strings that are not UTF-8
+        frame = table.to_pandas()
     except Exception as exc:  # noqa: BLE001 - pandas/pyarrow raise many types for bad files
         raise FormatError(f"{path}: unreadable task table ({_one_line(exc)})") from None
     if "task_index" not in frame.columns:

@@ -19,7 +19,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from locodata.errors import LocoDataError
-from locodata.models import FeatureSpec, Provenance, RobotSpec
+from locodata.models import FeatureSpec, Provenance, RobotSpec, Role
 
 from .mcap_channels import channel_plan
 from .mcap_common import (
@@ -38,8 +38,11 @@ class _DatasetManifest(BaseModel):
 
     model_config = ConfigDict(extra="allow")
     name: str
+    created: str
     fps: float = Field(gt=0, allow_inf_nan=False)
     features: dict[str, FeatureSpec]
+    roles: dict[str, Role] | None = None
+    setting: str | None = None
     robots: dict[str, RobotSpec]
     provenance: Provenance | None = None
     description: str = ""

@@ -49,8 +49,8 @@ class FeatureSpec(_Model):
     @field_validator("shape")
     @classmethod
     def _positive_shape(cls, v: list[int]) -> list[int]:
-        if len(v) > 1 or any(d <= 0 for d in v):
-            raise ValueError("shape must be [] or [n] with n > 0")
+        if len(v) > 1 or any(not 0 < d < 2**31 for d in v):
+            raise ValueError("shape must be [] or [n] with 0 < n < 2**31")
         return v
 
     @property
@@ -188,8 +188,8 @@ class FileInfo(_Model):
     """A file of the dataset with its integrity data."""
 
     path: str
-    rows: int = Field(ge=0)
-    bytes: int = Field(ge=0)
+    rows: int = Field(ge=0, lt=2**63)
+    bytes: int = Field(ge=0, lt=2**63)
     sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
 
 
@@ -215,8 +215,8 @@ class Provenance(_Model):
 
 
 class Counts(_Model):
-    episodes: int = Field(ge=0)
-    frames: int = Field(ge=0)
+    episodes: int = Field(ge=0, lt=2**63)
+    frames: int = Field(ge=0, lt=2**63)
 
 
 class StatsInfo(_Model):
@@ -224,7 +224,7 @@ class StatsInfo(_Model):
 
     path: str = "stats.json"
     sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
-    frames: int = Field(ge=0)
+    frames: int = Field(ge=0, lt=2**63)
 
 
 class Manifest(_Model):

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 import warnings
 from collections import OrderedDict
 from collections.abc import Iterable, Mapping, Sequence
@@ -536,7 +537,7 @@ class _DirectShardLocator:
                 raise FormatError(f"{path}: a writer compacted the dataset after it was opened"
                                   " (its shards were merged); open it again") from None
             raise FormatError(f"{path}: shard listed in the manifest is missing") from None
-        except (pa.ArrowInvalid, pa.ArrowNotImplementedError, OSError, KeyError) as exc:
+        except (pa.ArrowException, OSError, KeyError, ValueError) as exc:  # incl. bad UTF-8
             first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
             raise FormatError(f"{path}: unreadable shard ({first})") from None
 
@@ -601,18 +602,40 @@ def open_dataset(
     manifest_path = f"{root}/{MANIFEST_NAME}"
     if not fs.exists(manifest_path):
         raise FormatError(f"{manifest_path}: no locodata manifest here")
-    try:
-        with fs.open(manifest_path, "rb") as f:
-            raw = f.read()
-    except OSError as exc:
-        raise FormatError(f"{manifest_path}: cannot read ({exc.strerror or exc})") from None
-    manifest = parse_manifest(raw, manifest_path)
-    episodes, problem = load_episodes(fs, root, manifest)
+    for attempt in range(OPEN_RETRIES):
+        raw = _read_manifest_bytes(fs, manifest_path)
+        manifest = parse_manifest(raw, manifest_path)
+        try:
+            episodes, problem = load_episodes(fs, root, manifest)
+        except FormatError:
+            problem, episodes = "unreadable", None
+        if problem is None or attempt == OPEN_RETRIES - 1:
+            break
+        # A writer may have committed between our manifest and episodes reads: if the
+        # manifest moved on, read the new pair instead of repairing a stale view.
+        if _read_manifest_bytes(fs, manifest_path) == raw:
+            break
+        time.sleep(0.02 * (attempt + 1))
+    if episodes is None:
+        episodes, problem = load_episodes(fs, root, manifest)
     if problem is not None:
         warnings.warn(f"{root}/{manifest.episodes_file.path}: {problem}; using the episode records"
                       " embedded in the shards instead (DatasetWriter(path, mode='append')"
                       " repairs the file)", RuntimeWarning, stacklevel=2)
     return Dataset(text, fs, root, manifest, episodes)
+
+
+OPEN_RETRIES = 8
+
+
+def _read_manifest_bytes(fs: Any, manifest_path: str) -> bytes:
+    try:
+        with fs.open(manifest_path, "rb") as f:
+            return f.read()
+    except FileNotFoundError:
+        raise FormatError(f"{manifest_path}: no locodata manifest here") from None
+    except OSError as exc:
+        raise FormatError(f"{manifest_path}: cannot read ({exc.strerror or exc})") from None
 
 
 def load_episodes(
@@ -739,9 +762,10 @@ def read_episodes_table(
             raise FormatError(f"{path}: sha256 does not match the manifest (modified, or an"
                               " interrupted commit)")
         table = pq.ParquetFile(pa.BufferReader(data)).read(use_threads=False)
+        table.validate(full=True)  # e.g. strings that are not UTF-8
     except FileNotFoundError:
         raise FormatError(f"{path}: episodes table is missing") from None
-    except (pa.ArrowInvalid, OSError) as exc:
+    except (pa.ArrowException, OSError, ValueError) as exc:
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         raise FormatError(f"{path}: unreadable episodes table ({first})") from None
     missing = [c for c in EPISODE_COLUMNS if c not in table.column_names]

@@ -207,9 +207,9 @@ class RemoteShardLocator:
         path = self.local_path(shard, info)
         try:
             return pq.ParquetFile(path, memory_map=True).read(columns=columns, use_threads=False)
-        except (pa.ArrowInvalid, OSError) as exc:
+        except (pa.ArrowException, OSError, ValueError) as exc:
             raise FormatError(
-                f"{self.uri}/{info.path}: unreadable shard ({' '.join(str(exc).split())})"
+                f"{self.uri}/{info.path}: unreadable shard ({' '.join(str(exc).split())[:300]})"
             ) from None
 
 

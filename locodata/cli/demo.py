@@ -184,17 +184,25 @@ def reproduce(
     names = parse_settings(settings)
     sc = scale_named(scale)
     root = Path(out or f"reproduce-{sc.name}")
-    reporter = RichReporter(console)
-    outcomes, shared = run_pipeline(names, sc, root, workers=workers, seed=seed,
-                                    reporter=reporter)
     command = f"locodata reproduce --settings {settings} --scale {sc.name} --workers {workers}"
-    text = comparison_markdown(outcomes, shared, sc, machine_info(), command=command)
-    (root / "results.md").write_text(text)
-    summary = {"scale": sc.name, "collect_s": round(shared.collect, 1),
-               "settings": [o.to_dict() for o in outcomes], "report": str(root / "results.md")}
-    (root / "reproduce.json").write_text(json.dumps(summary, indent=2) + "\n")
-    if report:
-        Path(report).write_text(text)
+    machine = machine_info()
+    state: dict[str, Any] = {}
+
+    def write_report(outcomes, shared) -> None:
+        """(Re)written after every setting, so an interrupted run still leaves a report."""
+        text = comparison_markdown(outcomes, shared, sc, machine, command=command)
+        (root / "results.md").write_text(text)
+        if report:
+            Path(report).write_text(text)
+        summary = {"scale": sc.name, "collect_s": round(shared.collect, 1),
+                   "settings": [o.to_dict() for o in outcomes],
+                   "report": str(root / "results.md")}
+        (root / "reproduce.json").write_text(json.dumps(summary, indent=2) + "\n")
+        state.update(text=text, summary=summary)
+
+    run_pipeline(names, sc, root, workers=workers, seed=seed, reporter=RichReporter(console),
+                 on_setting=write_report)
+    text, summary = state.get("text", ""), state.get("summary", {})
     if as_json:
         emit_json(summary)
         return

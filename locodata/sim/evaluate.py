@@ -2,12 +2,13 @@
 
 The paper's protocol: every robot is run in :class:`~locodata.sim.env.LocoEnv` on every terrain
 with a forward command of 1 m/s (``command_vx``), or, with ``command_from_data``, at the median
-speed the training data of that terrain's skill was collected with (stairs → the ``stair``
-episodes, flat and slopes → the ``flat`` ones; a slow stair expert makes a slow stair command).
-Success is the env's: stairs = every foot on the top landing (all 8 steps climbed), slopes =
-every foot past the ramp, flat = no fall for the episode and the mean forward speed within 25 %
-of the command. Each cell gets a time limit that fits its command (:func:`default_seconds`)
-unless ``seconds`` is given. Episodes are seeded; K per cell give a success rate.
+command the training data of that terrain's skill was collected with (stairs → the ``stair``
+episodes, flat and slopes → the ``flat`` ones). Success is the env's: stairs = every foot on
+the top landing (all 8 steps climbed), slopes = every foot past the ramp, flat = no fall for
+the episode and the mean forward speed within 25 % of the command. Each cell gets a time limit
+that fits its pace (:func:`default_seconds`) unless ``seconds`` is given: the command, or the
+slower speed the expert actually achieved on that skill when the data is known (the built-in
+stair crawl ignores its command). Episodes are seeded; K per cell give a success rate.
 
 Each robot is labelled with its role (ZS/FO/SO/FS, and the paper's label: FS is printed "SO")
 from the composed dataset's manifest (``setting_from``), else from the run's training data.

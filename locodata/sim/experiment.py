@@ -13,6 +13,7 @@ Example:
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -61,11 +62,11 @@ SCALES: dict[str, Scale] = {
                   model={"emb_dim": 32, "gru_hidden": 32, "mlp_hidden": 128}, window=50,
                   stair_heights=(0.13,), stair_noise=0.05, eval_robots="go1,stoch3,aliengo,b1",
                   eval_terrains="flat,stairs:0.13,slope:25", eval_batch=4),
-    "small": Scale("small", flat_episodes=8, flat_seconds=10.0, stair_episodes=4,
-                   stair_seconds=90.0, train_steps=120, train_batch=64, warmup=12,
+    "small": Scale("small", flat_episodes=8, flat_seconds=60.0, stair_episodes=4,
+                   stair_seconds=90.0, train_steps=150, train_batch=64, warmup=15,
                    model={"emb_dim": 32, "gru_hidden": 32, "mlp_hidden": 128}, window=50,
                    stair_noise=0.05),
-    "paper": Scale("paper", flat_episodes=100, flat_seconds=20.0, stair_episodes=50,
+    "paper": Scale("paper", flat_episodes=100, flat_seconds=60.0, stair_episodes=50,
                    stair_seconds=120.0, train_steps=2000, train_batch=400, warmup=50,
                    eval_terrains="stairs:0.13,stairs:0.17,stairs:0.21,stairs:0.25,stairs:0.29,"
                                  "slope:25,slope:30,slope:40,rough-slope:25,rough-slope:30,"
@@ -167,23 +168,21 @@ def collect_pools(root: Path, cells: dict[str, list[str]], scale: Scale, *, work
 
 
 # ---------------------------------------------------------------------------- compose
-def _heights_with_data(pools: list[Path], robots: list[str]) -> list[float]:
-    """Stair heights at which every one of ``robots`` has a successful episode."""
+def _stair_heights_by_robot(pools: list[Path], robots: list[str]) -> dict[str, set[float]]:
+    """The stair heights at which each of ``robots`` has a successful episode in the pools."""
     import json
 
     from locodata.reader import open_dataset
 
     have: dict[str, set[float]] = {r: set() for r in robots}
     for p in pools:
-        ds = open_dataset(p)
-        ep = ds.episodes
+        ep = open_dataset(p).episodes
         for rid, skill, ok, params in zip(ep["robot_id"].to_pylist(), ep["skill"].to_pylist(),
                                           ep["success"].to_pylist(),
                                           ep["terrain_params"].to_pylist(), strict=True):
             if rid in have and skill == "stair" and ok:
                 have[rid].add(round(float(json.loads(params)["step_height"]), 4))
-    common = set.intersection(*have.values()) if have else set()
-    return sorted(common)
+    return have
 
 
 def compose_setting(setting: SettingLike, pools: list[Path], root: Path, scale: Scale, *,
@@ -202,12 +201,17 @@ def compose_setting(setting: SettingLike, pools: list[Path], root: Path, scale: 
         ds = compose(spec, [str(p) for p in pools], out, seed=seed, stair_heights=heights,
                      overwrite=True)
         note = ""
-    except SelectionError as exc:
-        usable = [h for h in _heights_with_data(pools, spec.stair) if h in heights] or \
-            _heights_with_data(pools, spec.stair)
+    except SelectionError:
+        have = _stair_heights_by_robot(pools, spec.stair)
+        common = set.intersection(*have.values()) if have else set()
+        usable = sorted(common & set(heights)) or sorted(common)
         if not usable or usable == heights:
             raise
-        note = (f"stairs at {', '.join(f'{h:g}' for h in usable)} m only: {exc}")
+        lacking = "; ".join(
+            f"{', '.join(f'{h:g}' for h in sorted(set(heights) - hs))} m for {rid}"
+            for rid, hs in have.items() if set(heights) - hs)
+        note = (f"stairs at {', '.join(f'{h:g}' for h in usable)} m only (the stair expert"
+                f" produced no successful episode at {lacking})")
         reporter.info(f"  {note}")
         ds = compose(spec, [str(p) for p in pools], out, seed=seed, stair_heights=usable,
                      overwrite=True)
@@ -295,45 +299,87 @@ class SettingOutcome:
 
 def run_pipeline(settings: list[SettingLike], scale: Scale, out: str | os.PathLike, *,
                  workers: int = 2, seed: int = 0, reporter: Reporter | None = None,
-                 plots: bool = True, threads: int | None = 1
-                 ) -> tuple[list[SettingOutcome], StageTimes]:
+                 plots: bool = True, threads: int | None = 1,
+                 on_setting: Any = None) -> tuple[list[SettingOutcome], StageTimes]:
     """Collect once for all settings, then compose, train and evaluate each.
 
     A setting whose data cannot be composed is reported (``error``) and skipped; the others
-    still run. Returns the outcomes and the shared collection cost.
+    still run. ``on_setting(outcomes so far, shared times)`` is called after each setting (the
+    CLI rewrites its report then). Returns the outcomes and the shared collection cost.
     """
     reporter = reporter or Reporter()
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
+    clock = _Timings(root / TIMINGS_NAME)
     shared = StageTimes()
-    t0 = time.perf_counter()
-    pools = collect_pools(root, needed_cells(settings), scale, workers=workers, seed=seed,
-                          reporter=reporter)
-    shared.collect = time.perf_counter() - t0
+    with clock.measure("collect"):
+        pools = collect_pools(root, needed_cells(settings), scale, workers=workers, seed=seed,
+                              reporter=reporter)
+    shared.collect = clock["collect"]
     outcomes = []
     for setting in settings:
         s = resolve_setting(setting).name
         o = SettingOutcome(setting=s)
         outcomes.append(o)
-        t = time.perf_counter()
         try:
-            o.data, o.note = compose_setting(setting, pools, root, scale, seed=seed,
-                                             reporter=reporter)
+            with clock.measure(f"compose:{s}"):
+                o.data, o.note = compose_setting(setting, pools, root, scale, seed=seed,
+                                                 reporter=reporter)
         except LocoDataError as exc:
             o.error = " ".join(str(exc).split())
             reporter.info(f"  setting {s} skipped: {o.error}")
+            if on_setting is not None:
+                on_setting(outcomes, shared)
             continue
-        o.times.compose = time.perf_counter() - t
-        t = time.perf_counter()
-        o.run = train_setting(s, o.data, root, scale, seed=seed, reporter=reporter,
-                              threads=threads)
-        o.times.train = time.perf_counter() - t
-        t = time.perf_counter()
-        o.results, o.eval_dir = eval_setting(s, o.run, o.data, root, scale, workers=workers,
-                                             seed=seed, reporter=reporter, plots=plots)
-        o.times.eval = time.perf_counter() - t
+        with clock.measure(f"train:{s}"):
+            o.run = train_setting(s, o.data, root, scale, seed=seed, reporter=reporter,
+                                  threads=threads)
+        with clock.measure(f"eval:{s}"):
+            o.results, o.eval_dir = eval_setting(s, o.run, o.data, root, scale,
+                                                 workers=workers, seed=seed, reporter=reporter,
+                                                 plots=plots)
+        o.times = StageTimes(compose=clock[f"compose:{s}"], train=clock[f"train:{s}"],
+                             eval=clock[f"eval:{s}"])
+        if on_setting is not None:
+            on_setting(outcomes, shared)
     reporter.close()
     return outcomes, shared
+
+
+TIMINGS_NAME = "timings.json"
+
+
+class _Timings:
+    """Wall seconds per stage, summed over every (interrupted and resumed) invocation.
+
+    A stage that is reused adds only the time it took to notice that, so the stored totals
+    are the real cost of producing each stage's output.
+    """
+
+    def __init__(self, path: Path) -> None:
+        import json
+
+        self.path = path
+        self.seconds: dict[str, float] = {}
+        if path.exists():
+            try:
+                self.seconds = {k: float(v) for k, v in json.loads(path.read_text()).items()}
+            except ValueError:
+                self.seconds = {}
+
+    def __getitem__(self, key: str) -> float:
+        return self.seconds.get(key, 0.0)
+
+    @contextlib.contextmanager
+    def measure(self, key: str):
+        import json
+
+        t = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[key] = self[key] + time.perf_counter() - t
+            self.path.write_text(json.dumps(self.seconds, indent=2) + "\n")
 
 
 def parse_settings(text: str) -> list[str]:

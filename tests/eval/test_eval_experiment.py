@@ -72,7 +72,8 @@ def test_compose_falls_back_to_the_heights_with_data(tmp_path):
     scale = scale_named("demo", stair_heights=(0.13, 0.17))
     out, note = compose_setting("4", [flat.root, stairs.root], tmp_path, scale, seed=0,
                                 reporter=Reporter())
-    assert note.startswith("stairs at 0.13 m only")
+    assert note == ("stairs at 0.13 m only (the stair expert produced no successful episode at"
+                    " 0.17 m for go1)")
     import locodata
 
     ds = locodata.open(str(out))
