@@ -227,6 +227,8 @@ def check_relative(path: str, *, what: str) -> str:
         or ".." in p.parts
         or path.startswith("~")
         or ":" in p.parts[0]
+        or path.endswith("/")
+        or p.name in ("", ".")
     ):
         raise FormatError(f"{what}: path '{path}' leaves the dataset (must be relative, no '..')")
     return path

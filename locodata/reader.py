@@ -251,6 +251,8 @@ class Dataset:
                 data = f.read()
         except FileNotFoundError:
             return None
+        except OSError as exc:  # e.g. a folder where the file should be
+            raise FormatError(f"{self.root}/{path}: cannot read ({exc.strerror})") from None
         if info is not None and sha256_bytes(data) != info.sha256:
             warnings.warn(f"{self.root}/{path}: does not match the manifest's sha256 (modified, or"
                           " an interrupted close); recompute it by closing a writer in append mode",
@@ -655,6 +657,8 @@ def load_episodes(
         problem = "sha256 does not match the manifest (modified, or an interrupted commit)"
     except FileNotFoundError:
         matches, problem = False, "episodes table is missing"
+    except OSError as exc:  # e.g. a folder where the file should be
+        matches, problem = False, f"episodes table is unreadable ({exc.strerror})"
     if matches:
         return read_episodes_table(fs, path, manifest, strict=strict), None
     try:

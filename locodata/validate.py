@@ -270,6 +270,9 @@ def _check_shard(
     except FileNotFoundError:
         rep.error(name, "missing")
         return
+    except OSError as exc:  # a folder where the file should be, no permission ...
+        rep.error(name, f"unreadable ({exc.strerror or type(exc).__name__})")
+        return
     if len(data) != info.bytes:
         rep.error(name, f"{len(data)} bytes, the manifest says {info.bytes}")
     if sha256_bytes(data) != info.sha256:
@@ -341,6 +344,9 @@ def _check_stats(rep: _Report, fs: Any, root: str, manifest: Manifest, deep: boo
         data = _read_bytes(fs, f"{root}/{path}")
     except FileNotFoundError:
         rep.error(path, "missing")
+        return
+    except OSError as exc:
+        rep.error(path, f"unreadable ({exc.strerror or type(exc).__name__})")
         return
     if sha256_bytes(data) != manifest.stats.sha256:
         rep.error(path, "sha256 does not match the manifest")

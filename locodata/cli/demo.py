@@ -108,9 +108,9 @@ def demo(
         "--fresh", help="delete a previous demo in --out first (else its stages are reused)")
                      ] = False,
 ) -> None:
-    """Collect a small pool, compose a setting (flat from Go1, stairs from Stoch3), train a
-    small policy, evaluate it (also on unseen robots), print the table and write the plots.
-    No network; minutes on a laptop.
+    """Collect a small pool, compose a setting (flat from Go1 and Stoch3), train a small
+    policy, evaluate it on seen and unseen robots (zero-shot), print the table and write the
+    plots. No network; minutes on a laptop.
     """
     from locodata.cli.core import console
     from locodata.cli.evaluate import print_results
@@ -127,8 +127,8 @@ def demo(
     scale = SCALES["demo"]
     started = time.perf_counter()
     console.print(f"[bold]locodata demo[/]: {DEMO_SETTING.description}; evaluated on"
-                  f" {scale.eval_robots} over {scale.eval_terrains} (Aliengo and B1 are unseen:"
-                  f" zero-shot). Output: {root}/")
+                  f" {scale.eval_robots} over {scale.eval_terrains} (Aliengo, B1 and A1 are"
+                  f" unseen: zero-shot). Output: {root}/")
     outcomes, shared = run_pipeline([DEMO_SETTING], scale, root, workers=workers, seed=seed,
                                     reporter=RichReporter(console))
     o = outcomes[0]
@@ -147,7 +147,8 @@ def demo(
     console.print(f"\n[bold]done in {wall / 60:.1f} min[/] (collect {shared.collect:.0f} s,"
                   f" train {o.times.train:.0f} s, eval {o.times.eval:.0f} s). Files:")
     for label, path in [
-        ("pools (collected expert data)", f"{root}/pool-flat, {root}/pool-stairs"),
+        ("pools (collected expert data)",
+         ", ".join(str(p) for p in sorted(root.glob("pool-*")))),
         ("composed setting (view, roles)", str(o.data)),
         ("trained policy (locodata train run)", str(o.run)),
         ("results table", f"{o.eval_dir}/results.md  (.csv, .json, episodes.csv)"),

@@ -57,11 +57,12 @@ class Scale:
 #: ``demo``: minutes on a laptop; ``small``: about two hours on a 2-core CPU for settings 1-5;
 #: ``paper``: the paper's batch and model on enough data for a GPU box.
 SCALES: dict[str, Scale] = {
-    "demo": Scale("demo", flat_episodes=6, flat_seconds=60.0, stair_episodes=4,
+    "demo": Scale("demo", flat_episodes=6, flat_seconds=20.0, stair_episodes=4,
                   stair_seconds=90.0, train_steps=100, train_batch=64, warmup=10,
                   model={"emb_dim": 32, "gru_hidden": 32, "mlp_hidden": 128}, window=50,
-                  stair_heights=(0.13,), stair_noise=0.05, eval_robots="go1,stoch3,aliengo,b1",
-                  eval_terrains="flat,stairs:0.13,slope:25", eval_batch=4),
+                  stair_heights=(0.13,), stair_noise=0.05,
+                  eval_robots="go1,stoch3,aliengo,b1,a1",
+                  eval_terrains="flat,slope:25,stairs:0.13", eval_batch=4),
     "small": Scale("small", flat_episodes=8, flat_seconds=60.0, stair_episodes=4,
                    stair_seconds=90.0, train_steps=150, train_batch=64, warmup=15,
                    model={"emb_dim": 32, "gru_hidden": 32, "mlp_hidden": 128}, window=50,
@@ -75,10 +76,11 @@ SCALES: dict[str, Scale] = {
 }
 
 
-#: The demo's setting: flat from Go1, stairs from Stoch3 (the robot the built-in crawl climbs
-#: most reliably); Aliengo and B1 are unseen.
-DEMO_SETTING = SettingSpec(name="demo", description="flat from Go1; stairs from Stoch3",
-                           flat=["go1"], stair=["stoch3"], stair_heights=[0.13])
+#: The demo's setting: flat walking from Go1 and Stoch3; Aliengo, B1 and A1 are unseen. Stairs
+#: are evaluated zero-shot. (At demo scale, adding the built-in stair crawl's data made every
+#: policy we trained fall within about a second, flat ground included; see docs/results.md.)
+DEMO_SETTING = SettingSpec(name="demo", description="flat from Go1 and Stoch3",
+                           flat=["go1", "stoch3"], stair=[])
 
 
 class Reporter:

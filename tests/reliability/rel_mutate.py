@@ -27,7 +27,7 @@ ODD_VALUES: list[Any] = [
 ESCAPES = [
     "../outside.parquet", "/etc/passwd", "data/../../escape.parquet", "..", "~/x.parquet",
     "C:\\x.parquet", "data\\..\\..\\x.parquet", "file:///etc/passwd", "s3://bucket/x.parquet",
-    "", "data/", ".", "data/./../../x", "\u0000data", "//double/slash",
+    "", "data/", ".", "data", "data/./../../x", "\u0000data", "//double/slash",
 ]
 DEEP_TOKEN = "__LOCODATA_DEEP_NESTING__"
 JSON_KINDS = ("delete", "wrong_type", "huge", "negative", "nan_inf", "duplicate", "reorder",

@@ -6,6 +6,7 @@ the counts and ``LOCODATA_FUZZ_RANDOM=1`` draws fresh cases (what benchmarks/soa
 
 from __future__ import annotations
 
+import math
 import os
 
 from hypothesis import HealthCheck, settings
@@ -27,7 +28,7 @@ CI_CASES = {
 
 def fuzz_settings(reader: str, n: int | None = None) -> settings:
     """Settings for ``reader``'s fuzz test: its CI count times the scale."""
-    count = max(1, int(round((n if n is not None else CI_CASES[reader]) * SCALE)))
+    count = max(1, math.ceil((n if n is not None else CI_CASES[reader]) * SCALE))
     return settings(max_examples=count, derandomize=not RANDOM, database=None, deadline=None,
                     suppress_health_check=list(HealthCheck), print_blob=True)
 
