@@ -194,6 +194,8 @@ def summary(state: State, args: argparse.Namespace) -> dict:
         "stream_frames_per_s": round(stream["frames"] / stream["seconds"]) if stream else None,
         "stream_rss_over_data": round(stream["peak_rss_mb"] / logical_mb, 4) if stream and
         logical_mb else None,
+        "stream_rss_over_open": round(stream["peak_rss_mb"] / stream["open_peak_rss_mb"], 2)
+        if stream else None,
         "validate_big_errors": big.get("validate", {}).get("errors"),
         "validate_big_peak_rss_mb": big.get("validate", {}).get("peak_rss_mb"),
         "args": {"fuzz": args.fuzz, "kills": args.kills, "timed_kills": args.timed_kills,
