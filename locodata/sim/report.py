@@ -71,13 +71,18 @@ def comparison_markdown(outcomes: list[Any], shared: Any, scale: Any,
         lines.append(f"Command: `{command}`")
     lines += [
         "",
-        f"Data per robot × skill: {scale.flat_episodes} flat episodes of ≤{scale.flat_seconds:g} s,"
+        f"Data per robot × skill: {scale.flat_episodes} flat episodes of ≤{scale.flat_seconds:g} s"
+        f" (trot, command {scale.flat_command_vx:g} m/s, DART noise σ={scale.noise:g}),"
         f" {scale.stair_episodes} stair episodes per height"
-        f" ({', '.join(f'{h:g}' for h in scale.stair_heights)} m) of ≤{scale.stair_seconds:g} s,"
-        f" DART noise σ={scale.noise:g}. Training: {scale.train_steps} epochs of ≤"
+        f" ({', '.join(f'{h:g}' for h in scale.stair_heights)} m) of ≤{scale.stair_seconds:g} s"
+        f" (crawl, recorded command {scale.stair_command_vx:g} m/s, DART noise"
+        f" σ={scale.noise if scale.stair_noise is None else scale.stair_noise:g})."
+        f" Training: {scale.train_steps} epochs of ≤"
         f"{scale.train_batch} episodes, warm-up {scale.warmup}, window {scale.window},"
         f" model {scale.model or 'paper defaults'}. Evaluation: {scale.eval_episodes}"
-        " episode(s) per cell.",
+        " episode(s) per cell"
+        + (", commands from the data (`--command-from-data`)." if scale.command_from_data
+           else f", command {scale.flat_command_vx:g} m/s."),
         "",
         "Each cell: ours / the paper's (✓ = success rate ≥ 0.5 over our episodes; the paper ran"
         " one). Robots' modes: ours from the composed manifest (FS is printed as the paper's"
