@@ -1,9 +1,9 @@
 """Export a trained policy to a single-step ONNX graph, and run it with onnxruntime.
 
 The graph is :class:`~locodata.bc.step.PolicyStep`: inputs ``obs`` (the raw layout vector,
-``[N, D]``) and the state ``obs_k, obs_v, gru_k, gru_v, steps, h`` (shapes in
-:mod:`locodata.bc.step`); outputs ``action [N, A]`` and the next state ``next_obs_k``, ...,
-``next_h``. Zeros are the episode-start state. The model's layout, observation/action names and
+``[N, D]``) and the state ``obs_hist, gru_hist, steps`` (shapes in :mod:`locodata.bc.step`);
+outputs ``action [N, A]`` and the next state ``next_obs_hist``, ``next_gru_hist``,
+``next_steps``. Zeros are the episode-start state. The model's layout, observation/action names and
 configuration are stored as metadata properties (``locodata_*``).
 
 Example:
@@ -92,34 +92,74 @@ def _session(path: Path, threads: int | None):
         so.inter_op_num_threads = 1
     so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    so.log_severity_level = 3
     return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
 
 
 class OnnxRunner:
-    """onnxruntime execution of the exported step with its state (numpy in, numpy out)."""
+    """onnxruntime execution of the exported step with its state (numpy in, numpy out).
+
+    The state lives in two preallocated sets of arrays bound to the session (``IOBinding``):
+    each step reads one set and writes the other, so a step copies nothing through Python but the
+    observation in and the action out. The state names and dtypes are read from the graph's
+    inputs (every input but ``obs``; outputs ``next_<name>``), so graphs exported by earlier
+    versions run too.
+    """
 
     def __init__(self, path: str | os.PathLike, num_envs: int = 1,
                  threads: int | None = 1) -> None:
+        ort = require("onnxruntime", "bc")
         self.session = _session(Path(path), threads)
-        shapes = {i.name: i.shape for i in self.session.get_inputs()}
-        missing = [n for n in INPUT_NAMES if n not in shapes]
-        if missing:
-            raise LocoDataError(f"{path}: not a locodata policy graph (no input {missing[0]})")
+        inputs = {i.name: i for i in self.session.get_inputs()}
+        outputs = {o.name for o in self.session.get_outputs()}
+        self.state_names = [n for n in inputs if n != "obs"]
+        missing = [n for n in ["obs", "action", *[f"next_{s}" for s in self.state_names]]
+                   if n not in inputs and n not in outputs]
+        if missing or not self.state_names:
+            what = missing[0] if missing else "state inputs"
+            raise LocoDataError(f"{path}: not a locodata policy graph (no {what})")
         self.num_envs = num_envs
-        self.shapes = {n: [num_envs, *shapes[n][1:]] for n in STATE_NAMES}
-        self.reset()
+        obs_dim = inputs["obs"].shape[-1]
+        self._obs = np.zeros((num_envs, obs_dim), np.float32)
+        sets = []
+        for _ in range(2):
+            sets.append({n: np.zeros([num_envs, *inputs[n].shape[1:]],
+                                     np.int64 if "int64" in inputs[n].type else np.float32)
+                         for n in self.state_names})
+        action_dim = next(o for o in self.session.get_outputs() if o.name == "action").shape[-1]
+        self._action = np.zeros((num_envs, action_dim), np.float32)
+        value = ort.OrtValue.ortvalue_from_numpy
+        obs_v, act_v = value(self._obs), value(self._action)
+        self._values = [obs_v, act_v]  # keep every bound value alive
+        self._bindings = []
+        for src, dst in ((sets[0], sets[1]), (sets[1], sets[0])):
+            io = self.session.io_binding()
+            io.bind_ortvalue_input("obs", obs_v)
+            io.bind_ortvalue_output("action", act_v)
+            for n in self.state_names:
+                vin, vout = value(src[n]), value(dst[n])
+                self._values += [vin, vout]
+                io.bind_ortvalue_input(n, vin)
+                io.bind_ortvalue_output(f"next_{n}", vout)
+            self._bindings.append(io)
+        self._sets = sets
+        self._turn = 0  # the binding that reads sets[_turn]
+
+    @property
+    def state(self) -> dict[str, np.ndarray]:
+        """The current state (the arrays the next step reads)."""
+        return self._sets[self._turn]
 
     def reset(self, env_ids: Any = None) -> None:
-        if env_ids is None:
-            self.state = {n: np.zeros(s, np.float32) for n, s in self.shapes.items()}
-            return
+        rows = slice(None) if env_ids is None else np.asarray(env_ids)
         for v in self.state.values():
-            v[np.asarray(env_ids)] = 0.0
+            v[rows] = 0
 
     def step(self, vec: np.ndarray) -> np.ndarray:
-        out = self.session.run(OUTPUT_NAMES, {"obs": vec, **self.state})
-        self.state = dict(zip(STATE_NAMES, out[1:], strict=True))
-        return out[0]
+        self._obs[...] = vec
+        self.session.run_with_iobinding(self._bindings[self._turn])
+        self._turn ^= 1
+        return self._action.copy()
 
 
 def compare_rollout(step: Any, path: str | os.PathLike, steps: int, *, seed: int = 0,

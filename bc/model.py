@@ -157,30 +157,42 @@ class SingleQueryAttention(nn.Module):
             ``[B, T, dim]``.
         """
         B, T, _ = x.shape
-        W = pe.shape[0]
+        A = pe.shape[0]
+        L = A - 1 + T
         nh, hd = self.heads, self.head_dim
-        # rows ordered head by head, [k_i; v_i], so one transpose gives head-major k and v
-        w_kv = torch.cat([self.k_proj.weight.view(nh, hd, -1), self.v_proj.weight.view(nh, hd, -1)],
-                         1).flatten(0, 1)
-        # history and chunk projected apart: no input gradient is formed for the history
-        kv = torch.cat([F.linear(hist, w_kv), F.linear(x, w_kv)], 1)
-        kv = kv.unflatten(-1, (nh, 2 * hd)).transpose(1, 2).contiguous()  # [B, h, W-1+T, 2 hd]
-        k, v = kv.split(hd, dim=-1)  # (split's backward is a cat, not two zero-filled grads)
+        # history and chunk projected apart (no input gradient is formed for the history), each
+        # head-major [B, h, L, hd] after one copy
+        k, v = (torch.cat([F.linear(part, w).view(B, -1, nh, hd).transpose(1, 2)
+                           for part in (hist, x)], 2)
+                for w in (self.k_proj.weight, self.v_proj.weight))
         q = F.linear(x + pe[0], self.q_proj.weight, self.q_proj.bias) / math.sqrt(hd)
-        q = q.unflatten(-1, (nh, hd)).transpose(1, 2)  # [B, h, T, hd]
-        k_pe = (pe @ self.k_proj.weight.T).unflatten(-1, (nh, hd)).permute(1, 2, 0)  # [h, hd, W]
-        v_pe = (pe @ self.v_proj.weight.T).unflatten(-1, (nh, hd)).transpose(0, 1)  # [h, W, hd]
-        # position (in [hist ; x]) of the entry of age a for query t
-        pos = (W - 1 + torch.arange(T, device=x.device)[:, None]
-               - torch.arange(W, device=x.device)[None, :]).expand(B, nh, T, W)
-        scores = torch.gather(q @ k.transpose(-1, -2), -1, pos)  # [B, h, T, W]
-        scores = scores.add_((q.transpose(0, 1).flatten(1, 2) @ k_pe).view(nh, B, T, W)
-                             .transpose(0, 1)).add_(mask_bias[:, None])
-        p = torch.softmax(scores, dim=-1)
-        p_seq = p.new_zeros(B, nh, T, W - 1 + T).scatter_(-1, pos, p)
-        p_pe = (p.transpose(0, 1).flatten(1, 2) @ v_pe).view(nh, B, T, hd).transpose(0, 1)
-        out = p_seq @ v + p_pe  # [B, h, T, hd]
+        q = q.view(B, T, nh, hd).transpose(1, 2)  # [B, h, T, hd]
+        # the age axis runs oldest first below (column c holds age A-1-c): then query t's band
+        # of [hist ; x] is positions t .. t+A-1, a diagonal that a pad and a reshape extract
+        pe_old_first = pe.flip(0)
+        k_pe = (pe_old_first @ self.k_proj.weight.T).view(A, nh, hd).permute(1, 2, 0)  # [h, hd, A]
+        v_pe = (pe_old_first @ self.v_proj.weight.T).view(A, nh, hd).transpose(0, 1)  # [h, A, hd]
+        # the positional terms are shared by every row: one matmul per head over all B*T queries
+        q_heads = q.transpose(0, 1).reshape(nh, B * T, hd)
+        scores = _band(q @ k.transpose(-1, -2), A)
+        scores = scores + (q_heads @ k_pe).view(nh, B, T, A).transpose(0, 1)
+        p = torch.softmax(scores + mask_bias.flip(-1)[:, None], dim=-1)  # [B, h, T, A]
+        p_pe = (p.transpose(0, 1).reshape(nh, B * T, A) @ v_pe).view(nh, B, T, hd)
+        out = _unband(p, L) @ v + p_pe.transpose(0, 1)  # [B, h, T, hd]
         return self.out_proj(out.transpose(1, 2).flatten(-2) + self.v_proj.bias)
+
+
+def _band(s: Tensor, width: int) -> Tensor:
+    """``[.., T, L] -> [.., T, width]`` with ``out[t, c] = s[t, t + c]`` (needs L >= T-1+width)."""
+    *lead, T, L = s.shape
+    return F.pad(s.flatten(-2), (0, T)).view(*lead, T, L + 1)[..., :width]
+
+
+def _unband(p: Tensor, length: int) -> Tensor:
+    """The inverse of :func:`_band`: ``[.., T, width] -> [.., T, length]``, zeros off the band."""
+    *lead, T, width = p.shape
+    flat = F.pad(p, (0, length + 1 - width)).flatten(-2)
+    return flat[..., :T * length].view(*lead, T, length)
 
 
 class GroqLoco(nn.Module):

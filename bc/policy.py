@@ -95,12 +95,23 @@ class ObservationBuilder:
             else:
                 self._lagged.append((sl, t.feature, t.lag, offset))
         self.count = np.zeros(num_envs, np.int64)
+        # min(count) as a Python int; once it reaches the largest lag no term is masked any more
+        # and ``count`` is left alone until a reset (it only matters below that lag)
+        self._young = 0
+        self._max_lag = max((lag for _, _, lag, _ in self._lagged), default=0)
 
     def reset(self, env_ids: Sequence[int] | np.ndarray | None = None) -> None:
         idx = slice(None) if env_ids is None else np.asarray(env_ids)
         for h in self.history.values():
             h[idx] = 0.0
         self.count[idx] = 0
+        self._young = 0
+
+    def skip(self) -> None:
+        """Count a step whose observation came ready-made (not built here)."""
+        if self._young < self._max_lag:
+            self.count += 1
+        self._young += 1
 
     def _signal(self, obs: Mapping[str, Any], name: str) -> np.ndarray:
         if name not in obs:
@@ -127,7 +138,7 @@ class ObservationBuilder:
         out[:] = self._constant
         for sl, f, offset in self._current:
             out[:, sl] = now[f] if offset is None else now[f] - offset
-        young = int(self.count.min())
+        young = self._young
         for sl, f, lag, offset in self._lagged:
             h = self.history[f]
             val = h[:, h.shape[1] - (lag if f == "action" else lag + 1)]
@@ -136,7 +147,7 @@ class ObservationBuilder:
             if young < lag:  # zero before the episode start, as the loader does
                 val = val * (self.count >= lag)[:, None]
             out[:, sl] = val
-        self.count += 1
+        self.skip()
         return out
 
     def record_action(self, action: np.ndarray) -> None:
@@ -245,7 +256,7 @@ class Policy:
                 raise LocoDataError(f"observation vector has shape {vec.shape}, expected {want}"
                                     f" (layout '{self.layout.name}')")
             vec = vec.reshape(self.num_envs, self.obs_dim)
-            self._builder.count += 1
+            self._builder.skip()
         action = self._runner.step(vec)
         self._builder.record_action(action)
         return action if batched else action[0]

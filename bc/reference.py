@@ -36,9 +36,13 @@ class ReferenceState:
                               self.h.detach())
 
 
-def _mha(att: SingleQueryAttention, query: Tensor, keys: Tensor, valid: Tensor) -> Tensor:
-    """torch's MHA with one query: ``query [B, d]``, ``keys [B, W, d]``, ``valid [B, W]``."""
-    out, _ = F.multi_head_attention_forward(
+def mha(att: SingleQueryAttention, query: Tensor, keys: Tensor, valid: Tensor,
+        need_weights: bool = False) -> tuple[Tensor, Tensor | None]:
+    """torch's MHA with one query: ``query [B, d]``, ``keys [B, W, d]``, ``valid [B, W]``.
+
+    Returns ``(output [B, d], weights [B, heads, W] or None)``.
+    """
+    out, weights = F.multi_head_attention_forward(
         query[None], keys.transpose(0, 1), keys.transpose(0, 1),
         embed_dim_to_check=att.dim, num_heads=att.heads,
         in_proj_weight=None,
@@ -46,11 +50,12 @@ def _mha(att: SingleQueryAttention, query: Tensor, keys: Tensor, valid: Tensor) 
                                 att.v_proj.bias]),
         bias_k=None, bias_v=None, add_zero_attn=False, dropout_p=0.0,
         out_proj_weight=att.out_proj.weight, out_proj_bias=att.out_proj.bias,
-        training=False, key_padding_mask=~valid, need_weights=False,
-        use_separate_proj_weight=True, q_proj_weight=att.q_proj.weight,
-        k_proj_weight=att.k_proj.weight, v_proj_weight=att.v_proj.weight,
+        training=False, key_padding_mask=~valid, need_weights=need_weights,
+        average_attn_weights=False, use_separate_proj_weight=True,
+        q_proj_weight=att.q_proj.weight, k_proj_weight=att.k_proj.weight,
+        v_proj_weight=att.v_proj.weight,
     )
-    return out[0]
+    return out[0], (weights[:, :, 0] if need_weights else None)
 
 
 class ReferenceRunner:
@@ -73,6 +78,18 @@ class ReferenceRunner:
         self, obs: Tensor, state: ReferenceState, reset: Tensor | None = None
     ) -> tuple[Tensor, ReferenceState]:
         """One control step: ``obs [B, obs_dim]`` -> ``(action [B, A], state)``."""
+        action, state, _ = self._step(obs, state, reset, need_weights=False)
+        return action, state
+
+    def step_with_weights(
+        self, obs: Tensor, state: ReferenceState, reset: Tensor | None = None
+    ) -> tuple[Tensor, ReferenceState, tuple[Tensor, Tensor]]:
+        """:meth:`step` plus both blocks' attention weights ``[B, heads, W]`` by buffer slot
+        (slot ``W-1`` is the newest entry)."""
+        return self._step(obs, state, reset, need_weights=True)
+
+    def _step(self, obs: Tensor, state: ReferenceState, reset: Tensor | None,
+              need_weights: bool) -> tuple[Tensor, ReferenceState, Any]:
         m = self.model
         valid, h = state.valid, state.h
         if reset is not None:
@@ -81,14 +98,16 @@ class ReferenceRunner:
         e = m.encoder(obs)
         obs_buf = torch.cat([state.obs_buf[:, 1:], e[:, None]], 1)
         valid = torch.cat([valid[:, 1:], torch.ones_like(valid[:, :1])], 1)
-        h1 = _mha(m.obs_attention, e + m.pe_obs[0], obs_buf + self.pe_obs_slots, valid)
+        h1, p1 = mha(m.obs_attention, e + m.pe_obs[0], obs_buf + self.pe_obs_slots, valid,
+                     need_weights)
         gru = m.gru
         h = torch.gru_cell(torch.cat([e, h1], -1), h, gru.weight_ih_l0, gru.weight_hh_l0,
                            gru.bias_ih_l0, gru.bias_hh_l0)
         gru_buf = torch.cat([state.gru_buf[:, 1:], h[:, None]], 1)
-        h2 = _mha(m.gru_attention, h + m.pe_gru[0], gru_buf + self.pe_gru_slots, valid)
+        h2, p2 = mha(m.gru_attention, h + m.pe_gru[0], gru_buf + self.pe_gru_slots, valid,
+                     need_weights)
         action = m.head(torch.cat([e, h, h2], -1))
-        return action, ReferenceState(obs_buf, gru_buf, valid, h)
+        return action, ReferenceState(obs_buf, gru_buf, valid, h), (p1, p2)
 
     def run(
         self,

@@ -3,29 +3,36 @@
 The state is a tuple of plain tensors, so the same module runs in torch and exports to a
 single-step ONNX graph (``state in -> action, state out``):
 
-=========  ========================  ==========================================================
-name       shape                     meaning
-=========  ========================  ==========================================================
-``obs_k``  ``[N, heads, hd, W]``     key projections of the encoded-observation history
-``obs_v``  ``[N, heads, W, hd]``     value projections of the same
-``gru_k``  ``[N, heads, hd_g, W]``   key projections of the GRU-output history
-``gru_v``  ``[N, heads, W, hd_g]``   value projections of the same
-``steps``  ``[N, 1]``                steps since the episode start, capped at W (valid slots)
-``h``      ``[N, gru]``              GRU hidden state
-=========  ========================  ==========================================================
+============  ==================  ==============================================================
+name          shape               meaning
+============  ==================  ==============================================================
+``obs_hist``  ``[N, W, emb]``     encoded observations ``e``, newest slot last
+``gru_hist``  ``[N, W, gru]``     GRU outputs, newest slot last (the newest is the GRU state)
+``steps``     ``[N, 1]`` int64    steps since the episode start, capped at W (valid slots)
+============  ==================  ==============================================================
 
-The histories are fixed-size FIFO buffers along the ``W`` axis, newest entry last; ``hd`` is
-``emb / heads``. Entries are stored already projected (``K e``, ``V e``): the positional part
-``K·PE(age)`` is a per-slot constant, so a step projects one new entry instead of the whole
-window. An all-zero state is the episode start. The input ``obs`` is the *raw* layout vector: the
+An all-zero state is the episode start. The input ``obs`` is the *raw* layout vector: the
 normalisation is folded into the encoder's first layer.
+
+The step is arranged for few, cheap operations at batch 1 (a CPU control loop pays per op):
+
+- the histories hold the raw entries; a head's score of entry ``j`` is
+  ``q_h · K_h(x_j + PE) = (K_hᵀ q_h) · (x_j + PE)``, so one matmul from the newest entry gives
+  the four 64-wide "key-space" queries (the query and key projections folded), and the
+  value and output projections fold the same way (``Σ_j p_j V_h(x_j + PE) = V_h Σ_j p_j (..)``):
+  attention over W entries is two small matmuls per block, with no per-entry projection;
+- the positional table is a per-slot constant (slot ``i`` holds age ``W-1-i``) added once;
+- the episode-start mask is a table row looked up by ``steps``;
+- the GRU cell is one matmul on ``[x; h]`` (gates ``r, z`` summed inside it) plus elementwise ops.
+
+All of this is exact algebra on the trained weights (tested against the step-by-step reference
+to 1e-5). The weights are copied out of the model when the step is built (rebuild it after
+training).
 
 Example:
     >>> step = PolicyStep(model, mean, std)                 # doctest: +SKIP
     >>> state = step.initial_state(num_envs=1)              # doctest: +SKIP
     >>> action, *state = step(obs_raw_layout[None], *state) # doctest: +SKIP
-
-The weights are copied out of the model when the step is built (rebuild it after training).
 """
 
 from __future__ import annotations
@@ -35,43 +42,59 @@ import math
 import torch
 from locodata.bc.model import GroqLoco, SingleQueryAttention
 from torch import Tensor, nn
+from torch.nn import functional as F
 
-STATE_NAMES = ("obs_k", "obs_v", "gru_k", "gru_v", "steps", "h")
+STATE_NAMES = ("obs_hist", "gru_hist", "steps")
+# an additive score that makes exp() underflow to exactly 0 (masked entries)
+MASKED = -1e30
 
 
 class _StepAttention(nn.Module):
-    """Single-query attention over projected FIFO histories (keys ``[N, h, hd, W]``, values
-    ``[N, h, W, hd]``, newest slot last)."""
+    """Single-query attention of one block over a raw FIFO history ``[N, W, d]``.
+
+    Buffers (all stored transposed for ``x @ w``): ``w_q [d, heads*d]`` maps the newest entry to
+    the per-head key-space queries (``K_hᵀ W_q,h / sqrt(hd)``, with ``PE(0)`` and the query bias
+    in ``b_q``); ``w_o [heads*d, d]`` maps the per-head weighted sums of entries to the block
+    output (``W_o,h V_h``, value bias folded into ``b_o``: the weights sum to one).
+    """
 
     def __init__(self, att: SingleQueryAttention, pe: Tensor) -> None:
         super().__init__()
-        self.heads, self.head_dim, self.dim = nh, hd, d = att.heads, att.head_dim, att.dim
-        W = pe.shape[0]
+        nh, hd, d = att.heads, att.head_dim, att.dim
+        self.heads, self.dim = nh, d
         scale = 1.0 / math.sqrt(hd)
         with torch.no_grad():
-            slots = pe.flip(0)  # slot i holds age W-1-i
-            self.register_buffer("w_k_t", att.k_proj.weight.T.contiguous())
-            self.register_buffer("w_v_t", att.v_proj.weight.T.contiguous())
-            self.register_buffer("w_q_t", (att.q_proj.weight.T * scale).contiguous())
-            self.register_buffer("b_q", att.q_proj(pe[0]) * scale)  # PE(0) and 1/sqrt(hd) in
-            k_pe = (slots @ att.k_proj.weight.T).reshape(W, nh, hd).permute(1, 2, 0)
-            v_pe = (slots @ att.v_proj.weight.T).reshape(W, nh, hd).transpose(0, 1)
-            self.register_buffer("k_pe", k_pe.contiguous())  # [h, hd, W]
-            self.register_buffer("v_pe", v_pe.contiguous())  # [h, W, hd]
-            # the value bias passes through the (weights sum to one) average: fold it in
-            self.out_proj = nn.Linear(d, d)
-            self.out_proj.weight.copy_(att.out_proj.weight)
-            self.out_proj.bias.copy_(att.out_proj.bias + att.out_proj.weight @ att.v_proj.bias)
+            wq = att.q_proj.weight.view(nh, hd, d)
+            wk = att.k_proj.weight.view(nh, hd, d)
+            wv = att.v_proj.weight.view(nh, hd, d)
+            q_bias = (att.q_proj.weight @ pe[0] + att.q_proj.bias).view(nh, hd)
+            w_q = torch.einsum("hkd,hke->hde", wk, wq).reshape(nh * d, d) * scale
+            b_q = torch.einsum("hkd,hk->hd", wk, q_bias).reshape(nh * d) * scale
+            wo = att.out_proj.weight.view(d, nh, hd)
+            w_o = torch.einsum("ohk,hkd->ohd", wo, wv).reshape(d, nh * d)
+            b_o = att.out_proj.bias + att.out_proj.weight @ att.v_proj.bias
+        self.register_buffer("w_q", w_q.T.contiguous())
+        self.register_buffer("b_q", b_q.contiguous())
+        self.register_buffer("w_o", w_o.T.contiguous())
+        self.register_buffer("b_o", b_o.detach().clone())
+        self.register_buffer("pe_slots", pe.flip(0).contiguous())  # slot i holds age W-1-i
 
-    def forward(self, x: Tensor, k_buf: Tensor, v_buf: Tensor, neg: Tensor
-                ) -> tuple[Tensor, Tensor, Tensor]:
-        nh, hd = self.heads, self.head_dim
-        k_buf = torch.cat([k_buf[..., 1:], (x @ self.w_k_t).reshape(-1, nh, hd, 1)], 3)
-        v_buf = torch.cat([v_buf[:, :, 1:], (x @ self.w_v_t).reshape(-1, nh, 1, hd)], 2)
-        q = (x @ self.w_q_t + self.b_q).reshape(-1, nh, 1, hd)
-        p = torch.softmax(q @ (k_buf + self.k_pe) + neg, dim=-1)  # [N, h, 1, W]
-        out = (p @ (v_buf + self.v_pe)).reshape(-1, self.dim)
-        return self.out_proj(out), k_buf, v_buf
+    def constants(self) -> tuple[Tensor, ...]:
+        return self.w_q, self.b_q, self.w_o, self.b_o, self.pe_slots
+
+    def forward(self, x: Tensor, hist: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
+        return _attend(x, hist, mask, self.heads, self.dim, *self.constants())
+
+
+def _attend(x: Tensor, hist: Tensor, mask: Tensor, heads: int, dim: int, w_q: Tensor,
+            b_q: Tensor, w_o: Tensor, b_o: Tensor, pe_slots: Tensor) -> tuple[Tensor, Tensor]:
+    """``(block output [N, d], next history)``; ``mask [N, 1, W]`` is 0 or :data:`MASKED`."""
+    hist = torch.cat([hist[:, 1:], x.reshape(-1, 1, dim)], 1)
+    full = hist + pe_slots
+    q = torch.addmm(b_q, x, w_q).reshape(-1, heads, dim)
+    p = torch.softmax(torch.bmm(q, full.transpose(1, 2)) + mask, -1)  # [N, heads, W]
+    u = torch.bmm(p, full).reshape(-1, heads * dim)
+    return torch.addmm(b_o, u, w_o), hist
 
 
 class PolicyStep(nn.Module):
@@ -87,49 +110,83 @@ class PolicyStep(nn.Module):
         c = self.config = model.config
         self.obs_mean = torch.as_tensor(obs_mean, dtype=torch.float32).clone()
         self.obs_std = torch.as_tensor(obs_std, dtype=torch.float32).clone()
-        lin = model.encoder[0]
+        E, G, W = c.emb_dim, c.gru_hidden, c.window
+        lin, norm = model.encoder[0], model.encoder[2]
         with torch.no_grad():  # (o - mean) / std then W: one affine map
-            self.normalise_and_embed = nn.Linear(lin.in_features, lin.out_features)
             w = lin.weight / self.obs_std
-            self.normalise_and_embed.weight.copy_(w)
-            self.normalise_and_embed.bias.copy_(lin.bias - w @ self.obs_mean)
-        self.encoder_tail = model.encoder[1:]  # ELU, LayerNorm
-        self.obs_attention = _StepAttention(model.obs_attention, model.pe_obs)
-        self.gru_attention = _StepAttention(model.gru_attention, model.pe_gru)
-        self.head = model.head
-        gru = model.gru
-        self.register_buffer("w_ih_t", gru.weight_ih_l0.detach().T.contiguous())
-        self.register_buffer("w_hh_t", gru.weight_hh_l0.detach().T.contiguous())
-        self.register_buffer("b_ih", gru.bias_ih_l0.detach().clone())
-        self.register_buffer("b_hh", gru.bias_hh_l0.detach().clone())
-        self.register_buffer("ages", torch.arange(c.window - 1, -1, -1, dtype=torch.float32))
+            self.register_buffer("w_enc", w.T.contiguous())
+            self.register_buffer("b_enc", lin.bias - w @ self.obs_mean)
+            self.register_buffer("ln_w", norm.weight.detach().clone())
+            self.register_buffer("ln_b", norm.bias.detach().clone())
+            self.ln_eps = norm.eps
+            self.obs_attention = _StepAttention(model.obs_attention, model.pe_obs)
+            self.gru_attention = _StepAttention(model.gru_attention, model.pe_gru)
+            # one matmul on [x; h] -> [r_pre, z_pre, n_x, n_h] (torch's gate order r, z, n)
+            gru = model.gru
+            w_ih, w_hh = gru.weight_ih_l0.detach(), gru.weight_hh_l0.detach()
+            b_ih, b_hh = gru.bias_ih_l0.detach(), gru.bias_hh_l0.detach()
+            X = w_ih.shape[1]
+            w_gru = torch.zeros(4 * G, X + G)
+            w_gru[:2 * G, :X], w_gru[:2 * G, X:] = w_ih[:2 * G], w_hh[:2 * G]
+            w_gru[2 * G:3 * G, :X], w_gru[3 * G:, X:] = w_ih[2 * G:], w_hh[2 * G:]
+            self.register_buffer("w_gru", w_gru.T.contiguous())
+            self.register_buffer("b_gru", torch.cat([b_ih[:2 * G] + b_hh[:2 * G], b_ih[2 * G:],
+                                                     b_hh[2 * G:]]))
+            linears = [m for m in model.head if isinstance(m, nn.Linear)]
+            self.head_w = [m.weight.detach().T.contiguous() for m in linears]
+            self.head_b = [m.bias.detach().clone() for m in linears]
+        for i, (hw, hb) in enumerate(zip(self.head_w, self.head_b, strict=True)):
+            self.register_buffer(f"head_w{i}", hw)
+            self.register_buffer(f"head_b{i}", hb)
+        self.gru_hidden, self.emb_dim, self.window = G, E, W
+        steps = torch.arange(W + 1)
+        # row s (steps before this one): 0 on the newest min(s + 1, W) slots, MASKED elsewhere
+        valid = torch.arange(W)[None] >= (W - torch.clamp(steps + 1, max=W))[:, None]
+        self.register_buffer("mask_table", torch.where(valid, 0.0, MASKED))  # [W+1, W]
+        self.register_buffer("next_steps", torch.clamp(steps + 1, max=W))  # [W+1]
+
+        self._cache_constants()
+
+    def _cache_constants(self) -> None:
+        # plain references for the per-step code (a module attribute lookup costs per step)
+        n = len(self.head_w)
+        self.head_w = [getattr(self, f"head_w{i}") for i in range(n)]
+        self.head_b = [getattr(self, f"head_b{i}") for i in range(n)]
+        self._const = (self.w_enc, self.b_enc, self.ln_w, self.ln_b, self.w_gru, self.b_gru,
+                       self.mask_table, self.next_steps)
+        self._obs_const = self.obs_attention.constants()
+        self._gru_const = self.gru_attention.constants()
+
+    def _apply(self, fn, recurse=True):  # keep the cached references on the moved buffers
+        out = super()._apply(fn, recurse)
+        self._cache_constants()
+        return out
 
     def initial_state(self, num_envs: int = 1) -> tuple[Tensor, ...]:
         """The all-zero state: empty histories (an episode start)."""
-        c = self.config
-        nh, W = c.heads, c.window
-        hd, hg = c.emb_dim // nh, c.gru_hidden // nh
-        return (
-            torch.zeros(num_envs, nh, hd, W), torch.zeros(num_envs, nh, W, hd),
-            torch.zeros(num_envs, nh, hg, W), torch.zeros(num_envs, nh, W, hg),
-            torch.zeros(num_envs, 1), torch.zeros(num_envs, c.gru_hidden),
-        )
+        W = self.window
+        return (torch.zeros(num_envs, W, self.emb_dim), torch.zeros(num_envs, W, self.gru_hidden),
+                torch.zeros(num_envs, 1, dtype=torch.long))
 
-    def forward(
-        self, obs: Tensor, obs_k: Tensor, obs_v: Tensor, gru_k: Tensor, gru_v: Tensor,
-        steps: Tensor, h: Tensor,
-    ) -> tuple[Tensor, ...]:
-        G, W = self.config.gru_hidden, self.config.window
-        e = self.encoder_tail(self.normalise_and_embed(obs))
-        steps = torch.clamp(steps + 1.0, max=float(W))
-        # 0 on slots of this episode, -1e30 (exp underflows to 0) on older ones
-        neg = torch.where(self.ages < steps, 0.0, -1e30).reshape(-1, 1, 1, W)
-        h1, obs_k, obs_v = self.obs_attention(e, obs_k, obs_v, neg)
-        gx_rz, gx_n = (torch.cat([e, h1], -1) @ self.w_ih_t + self.b_ih).split([2 * G, G], 1)
-        gh_rz, gh_n = (h @ self.w_hh_t + self.b_hh).split([2 * G, G], 1)
-        r, z = torch.sigmoid(gx_rz + gh_rz).split(G, 1)
-        n = torch.tanh(gx_n + r * gh_n)
+    def forward(self, obs: Tensor, obs_hist: Tensor, gru_hist: Tensor, steps: Tensor
+                ) -> tuple[Tensor, ...]:
+        G, E = self.gru_hidden, self.emb_dim
+        w_enc, b_enc, ln_w, ln_b, w_gru, b_gru, mask_table, next_steps = self._const
+        e = F.layer_norm(F.elu(torch.addmm(b_enc, obs, w_enc)), (E,), ln_w, ln_b, self.ln_eps)
+        mask = mask_table[steps]  # [N, 1, W]
+        steps = next_steps[steps]
+        h = gru_hist[:, -1]
+        h1, obs_hist = _attend(e, obs_hist, mask, self.obs_attention.heads, E, *self._obs_const)
+        gates = torch.addmm(b_gru, torch.cat([e, h1, h], 1), w_gru)
+        rz, n_x, n_h = gates.split([2 * G, G, G], 1)
+        r, z = torch.sigmoid(rz).split([G, G], 1)
+        n = torch.tanh(n_x + r * n_h)
         h = n + z * (h - n)  # (1 - z) n + z h
-        h2, gru_k, gru_v = self.gru_attention(h, gru_k, gru_v, neg)
-        action = self.head(torch.cat([e, h, h2], -1))
-        return action, obs_k, obs_v, gru_k, gru_v, steps, h
+        h2, gru_hist = _attend(h, gru_hist, mask, self.gru_attention.heads, G, *self._gru_const)
+        x = torch.cat([e, h, h2], 1)
+        last = len(self.head_w) - 1
+        for i, (w, b) in enumerate(zip(self.head_w, self.head_b, strict=True)):
+            x = torch.addmm(b, x, w)
+            if i < last:
+                x = F.elu(x)
+        return x, obs_hist, gru_hist, steps

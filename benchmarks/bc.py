@@ -6,8 +6,9 @@ Measures, each against a baseline run in the same process:
    trainer against the plain step-by-step reference on the *same* sampled batches of a synthetic
    dataset with ragged episodes; and the same for one dense chunk (every row active, full
    W-history), the steady state of long episodes;
-2. policy step latency, single thread, batch 1: onnxruntime on the exported graph against torch
-   eager on the same step module, plus the full ``Policy.step(dict)`` of both backends;
+2. policy step latency, single thread, batch 1: onnxruntime on the exported graph (through the
+   pre-bound :class:`OnnxRunner`, and through a plain ``session.run``) against torch eager on the
+   same step module, plus the full ``Policy.step(dict)`` of both backends;
 3. learning: a paper-default model trained on a synthetic dataset with structure; held-out action
    MSE against the mean-action baseline.
 
@@ -151,8 +152,20 @@ def bench_latency(run: Path, steps: int, repeats: int) -> dict:
 
     ort = OnnxRunner(run / "policy.onnx", num_envs=1, threads=1)
     vec_np = vec.numpy()
+    # the same graph through the plain session.run (numpy dicts in, fresh arrays out): what the
+    # pre-bound runner saves
+    sess, names = ort.session, list(ort.state_names)
+    outs = ["action", *[f"next_{n}" for n in names]]
+    plain_state = {n: np.zeros_like(v) for n, v in ort.state.items()}
+
+    def plain_step():
+        nonlocal plain_state
+        got = sess.run(outs, {"obs": vec_np, **plain_state})
+        plain_state = dict(zip(names, got[1:], strict=True))
+
     out = {"step_us_torch": _per_step_us(torch_step, steps, repeats),
-           "step_us_onnx": _per_step_us(lambda: ort.step(vec_np), steps, repeats)}
+           "step_us_onnx": _per_step_us(lambda: ort.step(vec_np), steps, repeats),
+           "step_us_onnx_session_run": _per_step_us(plain_step, steps, repeats)}
     ds_obs = {k: np.zeros(w, np.float32) for k, w in
               (("joint_pos", 12), ("joint_vel", 12), ("projected_gravity", 3),
                ("base_ang_vel", 3), ("command", 3))}
@@ -170,14 +183,16 @@ def bench_latency(run: Path, steps: int, repeats: int) -> dict:
 
 
 def _identity_call_us(runner: OnnxRunner, steps: int, repeats: int) -> float:
+    """An onnxruntime call of a graph with the policy's inputs and outputs that only copies
+    them (Identity nodes), bound the way :class:`OnnxRunner` binds the policy: the floor."""
     import onnx
     import onnx.helper as oh
     import onnxruntime
 
     sess = runner.session
-    ins = [oh.make_tensor_value_info(i.name, onnx.TensorProto.FLOAT, i.shape)
-           for i in sess.get_inputs()]
-    outs = [oh.make_tensor_value_info(f"{i.name}_out", onnx.TensorProto.FLOAT, i.shape)
+    types = {"tensor(float)": onnx.TensorProto.FLOAT, "tensor(int64)": onnx.TensorProto.INT64}
+    ins = [oh.make_tensor_value_info(i.name, types[i.type], i.shape) for i in sess.get_inputs()]
+    outs = [oh.make_tensor_value_info(f"{i.name}_out", types[i.type], i.shape)
             for i in sess.get_inputs()]
     nodes = [oh.make_node("Identity", [i.name], [f"{i.name}_out"]) for i in sess.get_inputs()]
     model = oh.make_model(oh.make_graph(nodes, "identity", ins, outs),
@@ -187,7 +202,15 @@ def _identity_call_us(runner: OnnxRunner, steps: int, repeats: int) -> float:
     ident = onnxruntime.InferenceSession(model.SerializeToString(), so,
                                          providers=["CPUExecutionProvider"])
     feeds = {"obs": np.zeros((1, sess.get_inputs()[0].shape[1]), np.float32), **runner.state}
-    return _per_step_us(lambda: ident.run(None, feeds), steps, repeats)
+    io = ident.io_binding()
+    keep = []
+    for name, arr in feeds.items():
+        src = onnxruntime.OrtValue.ortvalue_from_numpy(arr)
+        dst = onnxruntime.OrtValue.ortvalue_from_numpy(np.empty_like(arr))
+        keep += [src, dst]
+        io.bind_ortvalue_input(name, src)
+        io.bind_ortvalue_output(f"{name}_out", dst)
+    return _per_step_us(lambda: ident.run_with_iobinding(io), steps, repeats)
 
 
 def bench_learning(data: str, out: Path, epochs: int, batch: int) -> dict:
@@ -221,7 +244,7 @@ def main() -> None:
               f"{res['reference_frames_per_s']:,.0f} frames/s   speedup {res['speedup']:.1f}x"
               f"   (wall {res['train_frames_per_s_wall']:,.0f} / "
               f"{res['reference_frames_per_s_wall']:,.0f})", flush=True)
-        res.update(bench_dense_chunk(64 if q else 400, repeats=1 if q else 2))
+        res.update(bench_dense_chunk(64 if q else 400, repeats=1 if q else 3))
         print(f"dense chunk ({res['dense_rows']} rows, full history)  fast "
               f"{res['dense_chunk_s']:.3f} s   reference {res['dense_reference_chunk_s']:.3f} s"
               f"   speedup {res['dense_speedup']:.1f}x", flush=True)
@@ -231,7 +254,8 @@ def main() -> None:
               f"action MSE {res['val_action_mse']:.5f} vs mean-action {res['val_baseline_mse']:.5f}"
               f" ({res['val_mse_ratio']:.1f}x better)", flush=True)
         res.update(bench_latency(tmp / "run", steps=200 if q else 1000, repeats=3 if q else 7))
-        print(f"latency   onnxruntime {res['step_us_onnx']:.0f} us   torch eager "
+        print(f"latency   onnxruntime {res['step_us_onnx']:.0f} us (plain session.run "
+              f"{res['step_us_onnx_session_run']:.0f} us)   torch eager "
               f"{res['step_us_torch']:.0f} us   Policy.step(dict): onnx "
               f"{res['policy_step_us_onnx']:.0f} us, torch {res['policy_step_us_torch']:.0f} us"
               f"   (machine scale: one torch scalar op {res['torch_scalar_op_us']:.1f} us, an"

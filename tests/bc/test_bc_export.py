@@ -26,7 +26,7 @@ def onnx_run(trained_run):
 
 def test_graph_has_explicit_state_and_metadata(onnx_run):
     graph = onnx.load(str(onnx_run / "policy.onnx"))
-    state = ["obs_k", "obs_v", "gru_k", "gru_v", "steps", "h"]
+    state = ["obs_hist", "gru_hist", "steps"]
     assert [i.name for i in graph.graph.input] == ["obs", *state]
     assert [o.name for o in graph.graph.output] == ["action", *[f"next_{n}" for n in state]]
     meta = {p.key: p.value for p in graph.metadata_props}
@@ -55,6 +55,61 @@ def test_closed_loop_policies_agree_over_500_steps(onnx_run, syn_ds):
             b.reset()
         worst = max(worst, float(np.abs(a.step(obs) - b.step(obs)).max()))
     assert worst < 1e-5
+
+
+def test_batched_onnx_envs_with_partial_reset_equal_torch(onnx_run, syn_ds):
+    """The pre-bound runner swaps two state buffers each step; a partial reset must hit the
+    buffer the next step reads."""
+    ep = syn_ds.episode(int(syn_ds.episode_indices[0]))
+    a = Policy.load(onnx_run, backend="torch", num_envs=3)
+    b = Policy.load(onnx_run, backend="onnx", num_envs=3)
+    a.reset()
+    b.reset()
+    worst = 0.0
+    for t in range(120):
+        if t in (37, 80):
+            a.reset([t % 3])
+            b.reset([t % 3])
+        obs = {k: np.stack([ep[k][t % len(ep[k])] * (1 + 0.1 * i) for i in range(3)])
+               for k in SIGNALS}
+        out = b.step(obs)
+        assert out.shape == (3, 12)
+        worst = max(worst, float(np.abs(a.step(obs) - out).max()))
+    assert worst < 1e-5
+
+
+def test_runner_reads_state_names_and_dtypes_from_the_graph(tmp_path):
+    """Any state layout runs (e.g. graphs exported before the state changed): here a float
+    counter and an int64 counter, each stepped by the graph, with a partial reset between."""
+    from locodata.bc.export import OnnxRunner
+    from onnx import TensorProto, helper
+
+    one_f = helper.make_tensor("one_f", TensorProto.FLOAT, [], [1.0])
+    one_i = helper.make_tensor("one_i", TensorProto.INT64, [], [1])
+    graph = helper.make_graph(
+        [helper.make_node("Add", ["acc", "one_f"], ["next_acc"]),
+         helper.make_node("Add", ["steps", "one_i"], ["next_steps"]),
+         helper.make_node("Mul", ["obs", "next_acc"], ["action"])],
+        "counter",
+        [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["N", 3]),
+         helper.make_tensor_value_info("acc", TensorProto.FLOAT, ["N", 3]),
+         helper.make_tensor_value_info("steps", TensorProto.INT64, ["N", 1])],
+        [helper.make_tensor_value_info("action", TensorProto.FLOAT, ["N", 3]),
+         helper.make_tensor_value_info("next_acc", TensorProto.FLOAT, ["N", 3]),
+         helper.make_tensor_value_info("next_steps", TensorProto.INT64, ["N", 1])],
+        [one_f, one_i])
+    path = tmp_path / "counter.onnx"
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), str(path))
+    runner = OnnxRunner(path, num_envs=2)
+    assert runner.state_names == ["acc", "steps"]
+    assert runner.state["steps"].dtype == np.int64
+    obs = np.ones((2, 3), np.float32)
+    for _ in range(3):
+        action = runner.step(obs)
+    np.testing.assert_array_equal(action, 3.0)
+    runner.reset([1])
+    np.testing.assert_array_equal(runner.step(obs)[:, 0], [4.0, 1.0])
+    np.testing.assert_array_equal(runner.state["steps"][:, 0], [4, 1])
 
 
 def test_onnx_backend_needs_an_export(trained_run, tmp_path):

@@ -102,9 +102,11 @@ def test_truncated_gradients_equal_reference():
         assert (g_fast[name] - g).abs().max().item() / scale < 1e-4, name
 
 
-def test_deployed_step_equals_reference_with_resets():
+@pytest.mark.parametrize("config", [{}, {"emb_dim": 32, "gru_hidden": 48, "window": 7}],
+                         ids=["paper", "small-window"])
+def test_deployed_step_equals_reference_with_resets(config):
     torch.manual_seed(3)
-    model = GroqLoco(GroqLocoConfig())
+    model = GroqLoco(GroqLocoConfig(**config))
     mean, std = torch.randn(57), torch.rand(57) + 0.5
     raw = torch.randn(2, 260, 57)
     reset = torch.zeros(2, 260, dtype=torch.bool)
