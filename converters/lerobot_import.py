@@ -43,10 +43,10 @@ from pydantic import ValidationError
 
 from locodata.errors import FormatError, LocoDataError
 from locodata.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
-from locodata.io import check_relative
+from locodata.io import check_relative, read_config_file
 from locodata.models import FeatureSpec, Manifest, RobotSpec
 from locodata.reader import Dataset, open_dataset
-from locodata.tables import EPISODE_COLUMNS, EPISODE_SCHEMA
+from locodata.tables import EPISODE_COLUMNS, EPISODE_SCHEMA, check_episode_columns
 from locodata.terrain import TerrainSpec
 from locodata.writer import DatasetWriter, write_manifest
 
@@ -235,22 +235,7 @@ def load_mapping(mapping: str | os.PathLike | dict | LeRobotMapping) -> LeRobotM
     if isinstance(mapping, dict):
         return LeRobotMapping.from_dict(mapping)
     path = Path(mapping)
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        why = getattr(exc, "strerror", None) or "not UTF-8 text"
-        raise MappingError(f"{path}: cannot read the mapping file ({why})") from None
-    try:
-        if path.suffix in (".yaml", ".yml"):
-            from locodata.io import load_yaml
-
-            data = load_yaml(text)
-        else:
-            data = json.loads(text)
-    except Exception as exc:  # noqa: BLE001 - yaml and json raise different types
-        raise MappingError(
-            f"{path}: not valid {path.suffix.lstrip('.') or 'JSON'} ({' '.join(str(exc).split())})"
-        ) from None
+    data = read_config_file(path, what="mapping file", error=MappingError)
     return LeRobotMapping.from_dict(data, str(path), path.parent)
 
 
@@ -380,12 +365,7 @@ def _import_locodata(src: LeRobotSource, root: Path) -> None:
 
 
 def _episode_records(path: Path, table) -> list[dict[str, Any]]:
-    missing = [c for c in EPISODE_COLUMNS if c not in table.column_names]
-    if missing:
-        raise FormatError(f"{path}: missing column(s) {', '.join(missing)}")
-    nulls = [c for c in EPISODE_COLUMNS if c != "seed" and table[c].null_count]
-    if nulls:
-        raise FormatError(f"{path}: null values in column(s) {', '.join(nulls)}")
+    check_episode_columns(table, str(path))
     try:
         table = table.select(list(EPISODE_COLUMNS)).cast(EPISODE_SCHEMA)
     except (pa.ArrowInvalid, pa.ArrowNotImplementedError, pa.ArrowTypeError) as exc:

@@ -20,7 +20,6 @@ abduction, hip, knee); messages with a ``name`` list are reordered by name.
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +27,7 @@ from typing import Any
 
 from locodata.errors import LocoDataError
 from locodata.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
+from locodata.io import read_config_file
 from locodata.models import RobotSpec
 
 from .mcap_common import McapConversionError, one_line
@@ -112,20 +112,7 @@ def _read(mapping: str | os.PathLike | dict[str, Any]) -> tuple[str, dict[str, A
     if isinstance(mapping, dict):
         return "mapping", mapping
     path = Path(mapping)
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        why = getattr(exc, "strerror", None) or "not UTF-8 text"
-        raise _fail(str(path), f"cannot read the mapping file ({why})") from None
-    try:
-        if path.suffix in (".yaml", ".yml"):
-            from locodata.io import load_yaml
-
-            data = load_yaml(text)
-        else:
-            data = json.loads(text)
-    except Exception as exc:  # noqa: BLE001 - yaml and json raise different types
-        raise _fail(str(path), f"not valid YAML/JSON ({one_line(exc)})") from None
+    data = read_config_file(path, what="mapping file", error=McapConversionError)
     if not isinstance(data, dict):
         raise _fail(str(path), "the mapping must be a mapping (key: value) at the top level")
     return str(path), data

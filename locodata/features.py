@@ -22,8 +22,10 @@ def _f(shape, unit, desc, kind, names=None, dtype="float32") -> FeatureSpec:
 REQUIRED_FEATURES: dict[str, FeatureSpec] = {
     "joint_pos": _f([12], "rad", "measured joint positions", "observation", _J),
     "joint_vel": _f([12], "rad/s", "measured joint velocities", "observation", _J),
-    "projected_gravity": _f([3], "1", "unit gravity vector in the trunk frame", "observation", _XYZ),
-    "base_ang_vel": _f([3], "rad/s", "trunk angular velocity in the trunk frame", "observation", _XYZ),
+    "projected_gravity": _f([3], "1", "unit gravity vector in the trunk frame", "observation",
+                            _XYZ),
+    "base_ang_vel": _f([3], "rad/s", "trunk angular velocity in the trunk frame", "observation",
+                       _XYZ),
     "command": _f([3], "m/s, m/s, rad/s", "velocity command (vx, vy, wz)", "observation",
                   ["vx", "vy", "wz"]),
     "action": _f([12], "1", "expert action label: (q_target - q_default) / action_scale",
@@ -55,7 +57,9 @@ FRAME_COLUMNS: dict[str, FeatureSpec] = {
 }
 
 
-def feature_table(extra: list[str] | dict[str, FeatureSpec] | None = None) -> dict[str, FeatureSpec]:
+def feature_table(
+    extra: list[str] | dict[str, FeatureSpec] | None = None,
+) -> dict[str, FeatureSpec]:
     """The required features plus the chosen optional ones (names or full specs).
 
     Example:

@@ -11,12 +11,12 @@ import socket
 import sys
 import tempfile
 from pathlib import Path, PurePosixPath
-from typing import Any
+from typing import Any, Literal
 
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from locodata.errors import FormatError, StorageError
+from locodata.errors import FormatError, LocoDataError, StorageError
 
 MANIFEST_NAME = "locodata.json"
 EPISODES_NAME = "episodes.parquet"
@@ -141,6 +141,45 @@ def load_yaml(text: str) -> Any:
     return data
 
 
+def read_config_file(
+    path: str | os.PathLike,
+    *,
+    what: str = "file",
+    error: type[LocoDataError] = FormatError,
+    default_format: Literal["json", "yaml"] = "json",
+) -> Any:
+    """Parse a YAML (``.yaml``/``.yml``) or JSON (``.json``) file; other suffixes are read as
+    ``default_format``. YAML goes through :func:`load_yaml`.
+
+    Args:
+        path: the file.
+        what: what the file is, for the message (``"mapping file"``, ``"setting spec"``).
+        error: the :class:`~locodata.errors.LocoDataError` subclass to raise.
+        default_format: the format of a file whose suffix is neither YAML's nor JSON's.
+
+    Raises:
+        LocoDataError: (``error``) one line naming the file: it cannot be read, or it is not
+            valid YAML / JSON.
+
+    Example:
+        >>> read_config_file("mapping.yaml", what="mapping file")   # doctest: +SKIP
+        {'robot': 'go1', 'features': {...}}
+    """
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        why = getattr(exc, "strerror", None) or "not UTF-8 text"
+        raise error(f"{p}: cannot read the {what} ({why})") from None
+    suffix = p.suffix.lower()
+    is_yaml = suffix in (".yaml", ".yml") or (suffix != ".json" and default_format == "yaml")
+    try:
+        return load_yaml(text) if is_yaml else json.loads(text)
+    except Exception as exc:  # noqa: BLE001 - yaml and json raise different types
+        raise error(f"{p}: not valid {'YAML' if is_yaml else 'JSON'}"
+                    f" ({' '.join(str(exc).split())})") from None
+
+
 def staging_prefix(target: Path) -> str:
     """Name prefix of the hidden folders a staged write of ``target`` builds beside it:
     ``.NAME.HOST-PID-`` (so a later run can tell which builders are gone)."""
@@ -250,6 +289,14 @@ def split_uri(uri: str | os.PathLike) -> tuple[Any, str]:
 def is_local(uri: str | os.PathLike) -> bool:
     text = os.fspath(uri)
     return "://" not in text or text.startswith("file://")
+
+
+def is_local_fs(fs: Any) -> bool:
+    """True for fsspec's local filesystem (whose files can be opened, renamed, memory-mapped
+    directly)."""
+    protocol = getattr(fs, "protocol", "")
+    protocols = (protocol,) if isinstance(protocol, str) else tuple(protocol)
+    return "file" in protocols or "local" in protocols
 
 
 def local_path(uri: str | os.PathLike) -> Path:

@@ -130,7 +130,8 @@ class RobotSpec(_Model):
                 raise ValueError(f"{name} must have {n} entries (one per joint)")
         if len(self.hip_offsets) != 4 or any(len(h) != 3 for h in self.hip_offsets):
             raise ValueError("hip_offsets must be 4 × [x, y, z]")
-        for lo, hi, q in zip(self.joint_pos_lower, self.joint_pos_upper, self.default_joint_pos):
+        for lo, hi, q in zip(self.joint_pos_lower, self.joint_pos_upper, self.default_joint_pos,
+                             strict=False):
             if not lo <= q <= hi:
                 raise ValueError("default_joint_pos must lie inside the joint limits")
         return self

@@ -43,6 +43,7 @@ from locodata.io import (
     DATA_DIR,
     MANIFEST_NAME,
     is_local,
+    is_local_fs,
     local_path,
     sha256_bytes,
     sha256_file,
@@ -422,7 +423,7 @@ def _remote_sha256(fs: Any, target: str, chunk: int = 8 << 20) -> str:
 def _upload(fs: Any, f: PublishFile, target: str) -> None:
     if f.data is not None:
         _write_bytes(fs, target, f.data)
-    elif _is_local_fs(fs):
+    elif is_local_fs(fs):
         tmp = _tmp_name(target)
         fs.makedirs(os.path.dirname(target), exist_ok=True)
         fs.put_file(str(f.local), tmp)
@@ -440,7 +441,7 @@ def _upload(fs: Any, f: PublishFile, target: str) -> None:
 
 def _write_bytes(fs: Any, target: str, data: bytes) -> None:
     """Write small files whole; on a local target via temp + rename so it is atomic."""
-    if _is_local_fs(fs):
+    if is_local_fs(fs):
         tmp = _tmp_name(target)
         fs.makedirs(os.path.dirname(target), exist_ok=True)
         fs.pipe_file(tmp, data)
@@ -452,11 +453,6 @@ def _write_bytes(fs: Any, target: str, data: bytes) -> None:
 def _tmp_name(target: str) -> str:
     head, tail = os.path.split(target)
     return f"{head}/.{tail}.{hashlib.sha256(os.urandom(8)).hexdigest()[:8]}.tmp"
-
-
-def _is_local_fs(fs: Any) -> bool:
-    protocol = fs.protocol if isinstance(fs.protocol, tuple) else (fs.protocol,)
-    return "file" in protocol or "local" in protocol
 
 
 def _stale_paths(

@@ -12,7 +12,6 @@ Example:
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
@@ -21,6 +20,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from locodata.errors import SelectionError
+from locodata.io import read_config_file
 from locodata.models import Role
 
 PAPER_STAIR_HEIGHTS = (0.13, 0.17)
@@ -111,21 +111,7 @@ def paper_label(role: str) -> str:
 def load_setting_file(path: str | os.PathLike) -> SettingSpec:
     """Read a custom setting from YAML or JSON; ``name`` defaults to the file's stem."""
     p = Path(path)
-    try:
-        text = p.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        why = getattr(exc, "strerror", None) or "not UTF-8 text"
-        raise SelectionError(f"{p}: cannot read the setting spec ({why})") from None
-    try:
-        if p.suffix.lower() == ".json":
-            data = json.loads(text)
-        else:
-            from locodata.io import load_yaml
-
-            data = load_yaml(text)
-    except Exception as exc:  # noqa: BLE001 - parser errors become one line
-        raise SelectionError(f"{p}: not valid {p.suffix.lstrip('.') or 'YAML'}: "
-                             f"{' '.join(str(exc).split())}") from None
+    data = read_config_file(p, what="setting spec", error=SelectionError, default_format="yaml")
     if not isinstance(data, dict):
         raise SelectionError(f"{p}: a setting spec must be a mapping (name, flat, stair, ...)")
     data.setdefault("name", p.stem)

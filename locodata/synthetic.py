@@ -107,7 +107,8 @@ def make_synthetic_dataset(
                 terrain = TerrainSpec.parse(tname)
                 for _ in range(episodes_per_group):
                     L = length if isinstance(length, int) else int(rng.integers(*length))
-                    arrays = synthetic_episode(spec, terrain, L, rng, fps=fps, privileged=privileged)
+                    arrays = synthetic_episode(spec, terrain, L, rng, fps=fps,
+                                               privileged=privileged)
                     w.begin_episode(
                         robot_id=spec.id, terrain=terrain, expert="synthetic",
                         command=arrays["command"][0], seed=int(rng.integers(2**31)),

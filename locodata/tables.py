@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
+from locodata.errors import FormatError
 from locodata.features import FRAME_COLUMNS
 from locodata.models import FeatureSpec
 
@@ -41,6 +42,23 @@ EPISODE_SCHEMA = pa.schema(
     [pa.field(k, v, nullable=(k == "seed")) for k, v in EPISODE_COLUMNS.items()]
 )
 SHARD_EPISODES_KEY = b"locodata.episodes"
+
+
+def check_episode_columns(table: pa.Table, where: str) -> None:
+    """Refuse an episodes table that lacks a column of :data:`EPISODE_COLUMNS` or holds nulls
+    in one that :data:`EPISODE_SCHEMA` does not let be null (only ``seed`` may).
+
+    Raises:
+        FormatError: ``{where}: missing column(s) ...`` or ``{where}: null values in
+            column(s) ...``.
+    """
+    missing = [c for c in EPISODE_COLUMNS if c not in table.column_names]
+    if missing:
+        raise FormatError(f"{where}: missing column(s) {', '.join(missing)}")
+    nulls = [c for c in EPISODE_COLUMNS
+             if not EPISODE_SCHEMA.field(c).nullable and table[c].null_count]
+    if nulls:
+        raise FormatError(f"{where}: null values in column(s) {', '.join(nulls)}")
 
 
 def arrow_type(spec: FeatureSpec) -> pa.DataType:

@@ -15,18 +15,21 @@ Example:
     ...     _ = w.end_episode(success=True, termination="time_limit")
     >>> locodata.open("/tmp/doc-ds").num_episodes
     1
+
+The committed files (manifest, episodes table, lock) and the repair / compact / finalize
+operations live in :mod:`locodata.dataset_files`, the checks on incoming episodes in
+:mod:`locodata.writer_checks`; their public names are re-exported here.
 """
 
 from __future__ import annotations
 
 import contextlib
 import datetime as _dt
-import fcntl
 import json
 import os
 import shutil
 import uuid
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -35,30 +38,24 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from locodata import __version__
+from locodata.dataset_files import (  # noqa: F401 - re-exported (public API of this module)
+    LOCK_NAME,
+    compact,
+    dataset_lock,
+    dataset_meta,
+    finalize,
+    frame_row_bytes,
+    next_shard_number,
+    parquet_bytes,
+    repair,
+    shard_cost,
+    write_episodes_and_manifest,
+    write_manifest,
+)
 from locodata.errors import RobotError, WriterError
 from locodata.features import FRAME_COLUMNS, feature_table
-from locodata.io import (
-    CARD_NAME,
-    DATA_DIR,
-    EPISODES_NAME,
-    MANIFEST_NAME,
-    STATS_NAME,
-    atomic_write_bytes,
-    atomic_write_json,
-    sha256_bytes,
-    sha256_file,
-)
-from locodata.models import (
-    Counts,
-    FeatureSpec,
-    FileInfo,
-    Manifest,
-    Provenance,
-    RobotSpec,
-    ShardInfo,
-    StatsInfo,
-)
+from locodata.io import DATA_DIR, MANIFEST_NAME, atomic_write_bytes, sha256_bytes
+from locodata.models import FeatureSpec, Manifest, Provenance, RobotSpec, ShardInfo
 from locodata.tables import (
     EPISODE_SCHEMA,
     SHARD_EPISODES_KEY,
@@ -67,30 +64,12 @@ from locodata.tables import (
     numpy_to_arrow,
 )
 from locodata.terrain import TerrainSpec
+from locodata.writer_checks import cast_checked, check_episode_fields
 
-LOCK_NAME = ".locodata.lock"
 #: A commit that leaves this many small shards merges them (keeps manifests and commits small).
 COMPACT_AFTER_SMALL_SHARDS = 64
 TERMINAL_REASONS = {"fall", "success", "terminated", "contact", "tilt", "error"}
 WriteMode = Literal["create", "append", "overwrite"]
-
-
-@contextlib.contextmanager
-def dataset_lock(root: Path) -> Iterator[None]:
-    """Exclusive inter-process lock on a dataset directory (flock on ``.locodata.lock``)."""
-    try:
-        root.mkdir(parents=True, exist_ok=True)
-        fd = os.open(root / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
-    except OSError as exc:
-        from locodata.io import storage_error
-
-        raise storage_error(root / LOCK_NAME, exc) from None
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX)
-        yield
-    finally:
-        fcntl.flock(fd, fcntl.LOCK_UN)
-        os.close(fd)
 
 
 @dataclass
@@ -102,11 +81,6 @@ class _Episode:
 
 def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()
-
-
-def _shard_number(path: str) -> int:
-    stem = Path(path).stem
-    return int(stem.split("-")[-1]) if stem.startswith("shard-") else -1
 
 
 class DatasetWriter:
@@ -229,7 +203,7 @@ class DatasetWriter:
             if rid in self.robots and self.robots[rid] != spec:
                 raise RobotError(f"{self.root}: robot '{rid}' differs from the stored spec")
             self.robots[rid] = spec
-        self._meta = _meta_of(manifest)
+        self._meta = dataset_meta(manifest)
 
     # ----------------------------------------------------------------------------- episodes
     def add_robot(self, spec: RobotSpec | str) -> RobotSpec:
@@ -270,7 +244,7 @@ class DatasetWriter:
                               f" {command!r:.60}") from None
         if len(cmd) != 3 or not all(np.isfinite(cmd)):
             raise WriterError(f"begin_episode: command must be 3 finite numbers, got {cmd}")
-        _check_episode_fields(skill, expert, seed, perturbation, extra)
+        check_episode_fields(skill, expert, seed, perturbation, extra)
         self._current = _Episode(
             record={
                 "robot_id": robot_id,
@@ -327,7 +301,7 @@ class DatasetWriter:
                 raise WriterError(
                     f"add_steps: feature '{name}' has {arr.shape[0]} steps, others have {n}"
                 )
-            checked[name] = _cast_checked(arr, np.dtype(spec.dtype), name, ep.length)
+            checked[name] = cast_checked(arr, np.dtype(spec.dtype), name, ep.length)
         for name, arr in checked.items():
             ep.columns[name].append(arr)
         ep.length += int(n or 0)
@@ -374,7 +348,7 @@ class DatasetWriter:
             ep_file = self.root / manifest.episodes_file.path
             episodes = pq.read_table(ep_file) if manifest.counts.episodes else None
             next_ep = manifest.counts.episodes
-            next_shard = _next_shard_number(self.root, manifest)
+            next_shard = next_shard_number(self.root, manifest)
             groups = _group_by_size(self._pending, self.shard_size_bytes)
             new_rows: list[dict[str, Any]] = []
             new_shards: list[ShardInfo] = []
@@ -391,7 +365,7 @@ class DatasetWriter:
                 table = pa.concat_tables([old, table])
             robots = dict(manifest.robots)
             robots.update(self.robots)
-            manifest = _write_tables(
+            manifest = write_episodes_and_manifest(
                 self.root,
                 manifest,
                 table,
@@ -441,7 +415,7 @@ class DatasetWriter:
             {SHARD_EPISODES_KEY: json.dumps(meta_rows).encode(), b"locodata.format_version": b"1.0"}
         )
         rel = f"{DATA_DIR}/shard-{number:05d}.parquet"
-        data = _parquet_bytes(table)
+        data = parquet_bytes(table)
         atomic_write_bytes(self.root / rel, data)
         return rows, ShardInfo(path=rel, rows=offset, bytes=len(data), sha256=sha256_bytes(data))
 
@@ -486,62 +460,8 @@ class DatasetWriter:
     def _write_empty(self) -> None:
         empty = episode_rows_to_table([])
         manifest = None
-        _write_tables(self.root, manifest, empty, [], robots=self.robots, meta=self._meta,
-                      features=self.features)
-
-
-# ----------------------------------------------------------------------------- module level
-def _check_episode_fields(skill: Any, expert: Any, seed: Any, perturbation: Any,
-                          extra: Any) -> None:
-    """Refuse episode metadata the episodes table cannot store, naming the field."""
-    if skill is not None and not isinstance(skill, str):
-        raise WriterError(f"begin_episode: skill must be a string, got {type(skill).__name__}")
-    if not isinstance(expert, str):
-        raise WriterError(f"begin_episode: expert must be a string, got {type(expert).__name__}")
-    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer)
-                             or not -(2**63) <= int(seed) < 2**63):
-        raise WriterError(f"begin_episode: seed must be a 64-bit integer or None, got {seed!r:.40}")
-    for name, value in (("perturbation", perturbation), ("extra", extra)):
-        if value is None:
-            continue
-        try:
-            if not isinstance(value, dict):
-                raise TypeError
-            json.dumps(value)
-        except (TypeError, ValueError, RecursionError):
-            raise WriterError(f"begin_episode: {name} must be a JSON object") from None
-
-
-def _cast_checked(arr: np.ndarray, dtype: np.dtype, name: str, first_step: int) -> np.ndarray:
-    """Cast ``[T, ...]`` values to the feature's dtype, refusing non-finite floats and values
-    the cast would change (fractions or out-of-range numbers into ints, overflow to inf)."""
-    with np.errstate(over="ignore", invalid="ignore"):
-        out = np.ascontiguousarray(arr, dtype=dtype)
-        if dtype.kind == "f":
-            bad = ~np.isfinite(out)
-        elif dtype.kind in "iu":
-            bad = out != arr
-        else:
-            return out
-    if bad.any():
-        where = tuple(int(i) for i in np.argwhere(bad)[0])
-        value = arr[where]
-        if dtype.kind in "iu":
-            problem = f"is not representable as {dtype}"
-        else:
-            problem = "is not finite" if not np.isfinite(value) else f"overflows {dtype}"
-        elem = f" element {where[1]}" if len(where) > 1 else ""
-        raise WriterError(
-            f"feature '{name}' at step {first_step + where[0]}{elem}: value {value} {problem}"
-        )
-    return out
-
-
-def _parquet_bytes(table: pa.Table) -> bytes:
-    sink = pa.BufferOutputStream()
-    pq.write_table(table, sink, compression="zstd", row_group_size=256 * 1024,
-                   write_statistics=["episode_index", "frame_index"])
-    return sink.getvalue().to_pybytes()
+        write_episodes_and_manifest(self.root, manifest, empty, [], robots=self.robots,
+                                    meta=self._meta, features=self.features)
 
 
 def _group_by_size(episodes: list[_Episode], limit: int) -> list[list[_Episode]]:
@@ -556,220 +476,3 @@ def _group_by_size(episodes: list[_Episode], limit: int) -> list[list[_Episode]]
         size += nbytes
     return groups
 
-
-def _read_manifest(root: Path) -> Manifest:
-    from locodata.reader import load_manifest
-
-    return load_manifest(root / MANIFEST_NAME)
-
-
-def _next_shard_number(root: Path, manifest: Manifest) -> int:
-    numbers = [_shard_number(s.path) for s in manifest.shards if s.source is None]
-    data = root / DATA_DIR
-    if data.exists():
-        numbers += [_shard_number(p.name) for p in data.glob("shard-*.parquet")]
-    return max(numbers, default=-1) + 1
-
-
-def _write_tables(
-    root: Path,
-    previous: Manifest | None,
-    episodes: pa.Table,
-    shards: list[ShardInfo],
-    *,
-    robots: Mapping[str, RobotSpec],
-    meta: Mapping[str, Any],
-    features: Mapping[str, FeatureSpec],
-    stats: StatsInfo | None = None,
-) -> Manifest:
-    """Write episodes.parquet then the manifest (both atomically); return the manifest."""
-    ep_bytes = _parquet_bytes(episodes.cast(EPISODE_SCHEMA))
-    atomic_write_bytes(root / EPISODES_NAME, ep_bytes)
-    frames = int(pa.compute.sum(episodes["length"]).as_py() or 0) if len(episodes) else 0
-    manifest = Manifest(
-        name=meta["name"],
-        description=meta.get("description", ""),
-        license=meta.get("license", "CC-BY-4.0"),
-        created=meta["created"],
-        generator=f"locodata {__version__}",
-        fps=_fps_of(previous, meta),
-        features=dict(features),
-        robots=dict(robots),
-        counts=Counts(episodes=len(episodes), frames=frames),
-        episodes_file=FileInfo(
-            path=EPISODES_NAME, rows=len(episodes), bytes=len(ep_bytes),
-            sha256=sha256_bytes(ep_bytes),
-        ),
-        shards=list(shards),
-        stats=stats if stats is not None else (previous.stats if previous else None),
-        provenance=meta.get("provenance"),
-        roles=meta.get("roles"),
-        setting=meta.get("setting"),
-        extra=dict(meta.get("extra") or {}),
-    )
-    write_manifest(root, manifest)
-    return manifest
-
-
-def _fps_of(previous: Manifest | None, meta: Mapping[str, Any]) -> float:
-    if previous is not None:
-        return previous.fps
-    return float(meta.get("fps", 50.0))
-
-
-def write_manifest(root: Path, manifest: Manifest) -> bytes:
-    """Write ``locodata.json`` atomically (the last file of every commit)."""
-    obj = manifest.model_dump(mode="json", exclude_none=False)
-    return atomic_write_json(root / MANIFEST_NAME, obj)
-
-
-def repair(root: Path) -> Manifest:
-    """Bring a dataset interrupted mid-commit back to its last committed state.
-
-    Removes temp files and shards no manifest references, and rebuilds ``episodes.parquet``
-    from the shards' embedded episode records when it does not match the manifest. Call with
-    the dataset lock held.
-    """
-    import fsspec
-
-    from locodata.reader import episodes_from_shards
-
-    manifest = _read_manifest(root)
-    for tmp in list(root.glob(".*.tmp")) + list((root / DATA_DIR).glob(".*.tmp")):
-        tmp.unlink(missing_ok=True)
-    referenced = {s.path for s in manifest.shards if s.source is None}
-    for shard in (root / DATA_DIR).glob("shard-*.parquet"):
-        if f"{DATA_DIR}/{shard.name}" not in referenced:
-            shard.unlink()
-    ep_path = root / manifest.episodes_file.path
-    if not ep_path.exists() or sha256_file(ep_path) != manifest.episodes_file.sha256:
-        table = episodes_from_shards(fsspec.filesystem("file"), str(root), manifest)
-        ep_bytes = _parquet_bytes(table)
-        atomic_write_bytes(ep_path, ep_bytes)
-        info = FileInfo(path=manifest.episodes_file.path, rows=len(table), bytes=len(ep_bytes),
-                        sha256=sha256_bytes(ep_bytes))
-        if info != manifest.episodes_file:
-            manifest = manifest.model_copy(update={"episodes_file": info})
-            write_manifest(root, manifest)
-    return manifest
-
-
-def compact(root: Path, shard_size_bytes: int) -> Manifest:
-    """Merge runs of small local shards into shards of at most ``shard_size_bytes``.
-
-    Old shards are removed only after the new manifest is in place. Call with the lock held.
-    """
-    manifest = _read_manifest(root)
-    local = [s for s in manifest.shards if s.source is None]
-    if len(local) <= 1 or any(s.source is not None for s in manifest.shards):
-        return manifest
-    episodes = pq.read_table(root / EPISODES_NAME)
-    by_shard: dict[int, list[int]] = {}
-    for row_i, shard in enumerate(episodes["shard"].to_pylist()):
-        by_shard.setdefault(shard, []).append(row_i)
-    plan: list[list[int]] = [[]]
-    size = 0
-    row_bytes = frame_row_bytes(manifest.features)
-    for i, s in enumerate(manifest.shards):
-        cost = shard_cost(s, row_bytes)
-        if plan[-1] and size + cost > shard_size_bytes:
-            plan.append([])
-            size = 0
-        plan[-1].append(i)
-        size += cost
-    if all(len(g) == 1 for g in plan):
-        return manifest
-    next_number = _next_shard_number(root, manifest)
-    new_shards: list[ShardInfo] = []
-    shard_col = episodes["shard"].to_numpy().copy()
-    offset_col = episodes["row_offset"].to_numpy().copy()
-    for group in plan:
-        if len(group) == 1:
-            old = manifest.shards[group[0]]
-            new_shards.append(old)
-            shard_col[by_shard.get(group[0], [])] = len(new_shards) - 1
-            continue
-        tables = [pq.read_table(root / manifest.shards[i].path) for i in group]
-        meta_rows: list[dict[str, Any]] = []
-        offset = 0
-        for i, t in zip(group, tables, strict=False):
-            for row_i in by_shard.get(i, []):
-                shard_col[row_i] = len(new_shards)
-                offset_col[row_i] = offset_col[row_i] + offset
-            meta_rows.extend(json.loads(t.schema.metadata[SHARD_EPISODES_KEY]))
-            offset += len(t)
-        merged = pa.concat_tables([t.replace_schema_metadata(None) for t in tables])
-        for r in meta_rows:
-            ep_i = r["episode_index"]
-            pos = int(np.searchsorted(episodes["episode_index"].to_numpy(), ep_i))
-            r["shard"] = int(shard_col[pos])
-            r["row_offset"] = int(offset_col[pos])
-        merged = merged.replace_schema_metadata(
-            {SHARD_EPISODES_KEY: json.dumps(meta_rows).encode(), b"locodata.format_version": b"1.0"}
-        )
-        rel = f"{DATA_DIR}/shard-{next_number:05d}.parquet"
-        next_number += 1
-        data = _parquet_bytes(merged)
-        atomic_write_bytes(root / rel, data)
-        new_shards.append(ShardInfo(path=rel, rows=len(merged), bytes=len(data),
-                                    sha256=sha256_bytes(data)))
-    episodes = episodes.set_column(
-        episodes.schema.get_field_index("shard"), "shard", pa.array(shard_col, pa.int32())
-    ).set_column(
-        episodes.schema.get_field_index("row_offset"), "row_offset",
-        pa.array(offset_col, pa.int64()),
-    )
-    new_manifest = _write_tables(
-        root, manifest, episodes, new_shards, robots=manifest.robots,
-        meta=_meta_of(manifest), features=manifest.features,
-    )
-    keep = {s.path for s in new_shards}
-    for s in local:
-        if s.path not in keep:
-            (root / s.path).unlink(missing_ok=True)
-    return new_manifest
-
-
-def frame_row_bytes(features: Mapping[str, FeatureSpec]) -> int:
-    """Bytes of one frame row in memory (frame columns plus features)."""
-    return sum(f.width * np.dtype(f.dtype).itemsize
-               for f in {**FRAME_COLUMNS, **features}.values())
-
-
-def shard_cost(info: ShardInfo, row_bytes: int) -> int:
-    """A shard's size for compaction: on disk or in memory, whichever is larger (readers
-    load whole shards; well-compressed frames would otherwise merge into shards of many GB)."""
-    return max(info.bytes, info.rows * row_bytes)
-
-
-def _meta_of(manifest: Manifest) -> dict[str, Any]:
-    return {
-        "name": manifest.name,
-        "description": manifest.description,
-        "license": manifest.license,
-        "created": manifest.created,
-        "provenance": manifest.provenance,
-        "extra": manifest.extra,
-        "roles": manifest.roles,
-        "setting": manifest.setting,
-    }
-
-
-def finalize(root: Path) -> Manifest:
-    """Recompute stats.json and the dataset card, and record them in the manifest."""
-    from locodata.card import render_card
-    from locodata.reader import open_dataset
-    from locodata.stats import compute_stats
-
-    ds = open_dataset(root)
-    stats = compute_stats(ds)
-    if ds.manifest.stats is not None:  # a crash below then leaves "no stats", not a mismatch
-        write_manifest(root, ds.manifest.model_copy(update={"stats": None}))
-    data = atomic_write_json(root / STATS_NAME, stats)
-    manifest = ds.manifest.model_copy(
-        update={"stats": StatsInfo(path=STATS_NAME, sha256=sha256_bytes(data),
-                                   frames=ds.num_frames)}
-    )
-    write_manifest(root, manifest)
-    atomic_write_bytes(root / CARD_NAME, render_card(manifest, ds.episodes).encode())
-    return manifest

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import sys
 
-from locodata.cli.app import app
 from locodata.cli import core  # noqa: F401  (registers robots, info, validate)
+from locodata.cli.app import app
 
 COMMAND_MODULES = ["collect", "compose", "convert", "train", "evaluate", "publish", "demo"]
 

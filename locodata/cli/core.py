@@ -34,7 +34,8 @@ def robots(as_json: Annotated[bool, typer.Option("--json", help="print JSON")] =
     for s in specs:
         table.add_row(s.id, s.display_name, s.maker, f"{s.mass:g}",
                       f"{s.base_length:.2f}×{s.base_width:.2f}",
-                      f"{s.thigh_length:.2f}/{s.calf_length:.2f}", f"{s.kp[0]:.0f}", ",".join(s.tags))
+                      f"{s.thigh_length:.2f}/{s.calf_length:.2f}", f"{s.kp[0]:.0f}",
+                      ",".join(s.tags))
     console.print(table)
 
 

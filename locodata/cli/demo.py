@@ -11,6 +11,7 @@ from typing import Annotated, Any
 import typer
 
 from locodata.cli.app import app
+from locodata.cli.progress import stage_progress
 
 DEMO_MARKERS = ("pool-flat", "pool-stairs", "setting-demo", "run-demo", "eval-demo", "demo.json")
 
@@ -52,18 +53,7 @@ class RichReporter:
     def _ensure_bar(self, label: str, total: int | None) -> None:
         if self._bar is not None or not self.live:
             return
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
-
-        self._bar = Progress(TextColumn(f"[bold]{label}[/]"), BarColumn(), MofNCompleteColumn(),
-                             TextColumn("{task.fields[info]}"), TimeElapsedColumn(),
-                             TimeRemainingColumn(), console=self.console)
+        self._bar = stage_progress(self.console, label)
         self._bar.start()
         self._task = self._bar.add_task(label, total=total, info="")
 

@@ -9,24 +9,14 @@ from typing import Annotated, Any
 import typer
 
 from locodata.cli.app import app
+from locodata.cli.progress import stage_progress
 
 DEFAULT_ROBOTS = "go1,stoch5,b1,b2,aliengo,stoch3"
 
 
 def progress_printer(console: Any, total_hint: str = "episodes"):
     """A rich progress bar and the callback that advances it (episodes, running success)."""
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-
-    bar = Progress(TextColumn("[bold]eval[/]"), BarColumn(), MofNCompleteColumn(),
-                   TextColumn("{task.fields[info]}"), TimeElapsedColumn(), TimeRemainingColumn(),
-                   console=console, transient=False)
+    bar = stage_progress(console, "eval")
     state = {"task": None, "ok": 0, "n": 0}
 
     def update(done: int, total: int, job) -> None:

@@ -11,6 +11,7 @@ from rich.table import Table
 
 from locodata.cli.app import app
 from locodata.cli.core import emit_json
+from locodata.cli.progress import stage_progress
 
 console = Console(stderr=True)
 
@@ -27,21 +28,8 @@ class _ProgressView:
     """Rich progress: a bar with loss / action MSE / frames/s, and a σ line every log interval."""
 
     def __init__(self, total: int, start: int, log_every: int, names: list[str]) -> None:
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
-
         self.names, self.log_every = names, log_every
-        self.progress = Progress(
-            TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
-            TextColumn("{task.fields[info]}"), TimeElapsedColumn(), TimeRemainingColumn(),
-            console=console, transient=False,
-        )
+        self.progress = stage_progress(console, "train")
         self.task = self.progress.add_task("train", total=total, completed=start, info="")
 
     def __enter__(self) -> _ProgressView:

@@ -1,10 +1,10 @@
 """The Ray backend of ``locodata collect``: episodes as Ray tasks across a cluster.
 
 Every episode of the run's fixed order is one Ray task (1 CPU by default) that runs it with the
-same :class:`~locodata.sim.collect.EpisodeRunner` the local backend uses (one env and expert per
-robot × terrain, kept by each Ray worker process) and returns its arrays. The driver commits
-the episodes into the one output dataset **in task order**, each durably as it arrives, so the
-dataset is identical to the local backend's for the same arguments and an interrupted or
+same :class:`~locodata.sim.collect_runner.EpisodeRunner` the local backend uses (one env and
+expert per robot × terrain, kept by each Ray worker process) and returns its arrays. The driver
+commits the episodes into the one output dataset **in task order**, each durably as it arrives,
+so the dataset is identical to the local backend's for the same arguments and an interrupted or
 failed run resumes like a local one (``--resume``). Workers never touch the output: the
 cluster needs no shared file system, and a lost worker loses nothing that was committed.
 
@@ -32,13 +32,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from locodata.errors import LocoDataError, require
-from locodata.sim.collect import (
-    CollectConfig,
-    CollectError,
-    EpisodeResult,
-    EpisodeRunner,
-    EpisodeTask,
-)
+from locodata.sim.collect_config import CollectConfig, CollectError, EpisodeTask
+from locodata.sim.collect_runner import EpisodeResult, EpisodeRunner
 
 DEFAULT_MAX_RETRIES = 3
 

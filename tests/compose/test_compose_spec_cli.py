@@ -53,7 +53,7 @@ def test_spec_without_stair_heights_takes_any_height(pool, tmp_path):
         ("name: '3'\nflat: [go1]\n", "reserved for the paper's setting 3"),
         ("description: nothing\n", "names no flat or stair robots"),
         ("- go1\n", "must be a mapping"),
-        ("flat: [go1\n", "not valid yaml"),
+        ("flat: [go1\n", "not valid YAML"),
     ],
 )
 def test_bad_spec_files(tmp_path, text, message):

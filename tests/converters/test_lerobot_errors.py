@@ -188,7 +188,7 @@ def test_mapping_errors_list_everything_missing(export, tmp_path, capsys):
         ("robot: go1\nfeatures:\n  action: 'action[a:b]'\n", "use 'key', 'key[a:b]'"),
         ("robot: go1\nfeatures:\n  action: 'action[1:2:3]'\n", "bad element selection"),
         ("robot: go1\nterrain: 'stairs:9'\nfeatures: {}\n", "step height"),
-        ("robot: [go1\n", "not valid yaml"),
+        ("robot: [go1\n", "not valid YAML"),
     ],
 )
 def test_malformed_mapping_files(tmp_path, text, match):

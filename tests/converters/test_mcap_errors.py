@@ -5,14 +5,13 @@ from __future__ import annotations
 import json
 import shutil
 
+import mcap.reader as mcap_reader
+import mcap.writer as mcap_writer
 import pytest
 from locodata.converters.mcap import McapConversionError, from_mcap, to_mcap
 
 from locodata.errors import LocoDataError
 from locodata.synthetic import make_synthetic_dataset
-
-mcap_reader = pytest.importorskip("mcap.reader")
-mcap_writer = pytest.importorskip("mcap.writer")
 
 
 @pytest.fixture(scope="module")

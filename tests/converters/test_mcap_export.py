@@ -4,18 +4,18 @@ from __future__ import annotations
 
 import json
 
+import jsonschema
+import mcap.reader as mcap_reader
+import mcap_ros2.decoder as ros2_decoder
 import numpy as np
 import pytest
 from locodata.converters import mcap_schemas
 from locodata.converters.mcap import to_mcap
 from locodata.converters.mcap_cdr import CdrTemplate
 from locodata.converters.mcap_channels import GRAVITY, channel_plan
+from mcap_ros2._dynamic import serialize_dynamic
 
 from locodata.synthetic import make_synthetic_dataset
-
-mcap_reader = pytest.importorskip("mcap.reader")
-ros2_decoder = pytest.importorskip("mcap_ros2.decoder")
-from mcap_ros2._dynamic import serialize_dynamic  # noqa: E402
 
 JSON_TOPICS = {
     "/joint_states": "locodata.JointState",
@@ -85,7 +85,6 @@ def test_file_structure(ds, tmp_path, profile, topics):
 
 
 def test_json_messages_follow_their_schemas(ds, tmp_path):
-    jsonschema = pytest.importorskip("jsonschema")
     path = to_mcap(ds, tmp_path / "json", profile="json")[0]
     ep = ds.episode(0)
     seen = set()

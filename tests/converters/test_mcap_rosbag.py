@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import mcap_ros2.writer as ros2_writer
 import numpy as np
 import pytest
 import yaml
@@ -12,8 +13,6 @@ from locodata.converters.mcap_schemas import ros2_msgdef
 
 import locodata
 from locodata.synthetic import make_synthetic_dataset
-
-ros2_writer = pytest.importorskip("mcap_ros2.writer")
 
 T0 = 1_700_000_000 * 10**9  # a realistic wall-clock epoch, ns
 MS = 1_000_000

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import mcap  # noqa: F401 - the mcap extra (in dev) must be installed
+import mcap_ros2  # noqa: F401 - the mcap extra (in dev) must be installed
 import numpy as np
 import pytest
 from locodata.converters.mcap import from_mcap, to_mcap
@@ -13,9 +15,6 @@ from locodata.reader import load_manifest
 from locodata.synthetic import make_synthetic_dataset, synthetic_episode
 from locodata.terrain import TerrainSpec
 from locodata.writer import write_manifest
-
-pytest.importorskip("mcap")
-pytest.importorskip("mcap_ros2")
 
 PROFILES = ["json", "ros2"]
 _META_FIELDS = ("name", "description", "license", "created", "fps", "features", "robots",

@@ -16,7 +16,7 @@ import pytest
 from core_helpers import episode_arrays, errors, warnings_of
 
 import locodata
-from locodata import writer as writer_module
+from locodata import dataset_files
 
 # opening a dataset killed mid-commit warns that it recovered the episodes table: expected here
 pytestmark = pytest.mark.filterwarnings(
@@ -159,7 +159,7 @@ def test_crash_between_episodes_table_and_manifest(tmp_path, monkeypatch):
     w = locodata.DatasetWriter(root, robots=["go1"], commit_every=1)
     write_episode(w, 0, 6)
     # the next commit writes shard and episodes.parquet, then dies before the manifest
-    crash_on_call(monkeypatch, writer_module, "write_manifest", 1)
+    crash_on_call(monkeypatch, dataset_files, "write_manifest", 1)
     with pytest.raises(Crash):
         write_episode(w, 1, 7)
     monkeypatch.undo()
@@ -185,7 +185,7 @@ def test_crash_during_compaction(tmp_path, monkeypatch):
     for i in range(4):
         write_episode(w, i, 5 + i)
     # close() compacts: merged shard, episodes.parquet (new offsets), then the manifest: die there
-    crash_on_call(monkeypatch, writer_module, "write_manifest", 1)
+    crash_on_call(monkeypatch, dataset_files, "write_manifest", 1)
     with pytest.raises(Crash):
         w.close()
     monkeypatch.undo()
@@ -206,7 +206,7 @@ def test_crash_while_writing_stats(tmp_path, monkeypatch):
     w = locodata.DatasetWriter(root, mode="append")
     write_episode(w, 1, 6)
     # finalize: manifest without stats, stats.json, manifest with stats: die before the last
-    crash_on_call(monkeypatch, writer_module, "write_manifest", 2)
+    crash_on_call(monkeypatch, dataset_files, "write_manifest", 2)
     with pytest.raises(Crash):
         w.close()
     monkeypatch.undo()

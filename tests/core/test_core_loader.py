@@ -403,7 +403,7 @@ def test_argument_errors(tagged):
 
 
 def test_to_torch(tagged):
-    torch = pytest.importorskip("torch")
+    import torch
     batch = tagged.loader(batch_size=3, seed=0).sample()
     t = batch.to_torch()
     assert t["obs"].dtype == torch.float32 and tuple(t["obs"].shape) == batch.obs.shape

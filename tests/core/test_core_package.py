@@ -52,7 +52,7 @@ def test_schema_check_detects_drift(tmp_path):
 
 
 def test_real_manifest_validates_against_the_json_schema(pool):
-    jsonschema = pytest.importorskip("jsonschema")
+    import jsonschema
     manifest = json.loads((pool / "locodata.json").read_text())
     jsonschema.validate(manifest, schemas.schemas()["manifest"])
     jsonschema.validate(manifest["robots"]["go1"], schemas.schemas()["robot"])

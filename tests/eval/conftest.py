@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
+import gymnasium  # noqa: F401 - the sim extra (in dev) must be installed
+import mujoco  # noqa: F401 - the sim extra (in dev) must be installed
 import pytest
-
-pytest.importorskip("mujoco")
-pytest.importorskip("gymnasium")
-
 from tests_eval_helpers import TINY_MODEL, TINY_WINDOW
 
 
@@ -32,7 +30,7 @@ def setting4(eval_pool, tmp_path_factory):
 @pytest.fixture(scope="session")
 def tiny_run(setting4, tmp_path_factory):
     """A GRoQ-LoCO run trained for two epochs on setting 4 (tiny model, window 12)."""
-    torch = pytest.importorskip("torch")
+    import torch
     from locodata.bc import TrainConfig, train
 
     torch.set_num_threads(1)

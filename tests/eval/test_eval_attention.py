@@ -4,13 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-torch = pytest.importorskip("torch")
-
-from locodata.bc import Policy  # noqa: E402
-from locodata.bc.attention import attention_weights, run_attention_weights  # noqa: E402
-from locodata.bc.policy import load_model  # noqa: E402
-from tests_eval_helpers import TINY_WINDOW  # noqa: E402
+import torch  # noqa: F401 - the bc extra (in dev) must be installed
+from locodata.bc import Policy
+from locodata.bc.attention import attention_weights, run_attention_weights
+from locodata.bc.policy import load_model
+from tests_eval_helpers import TINY_WINDOW
 
 
 def test_weights_come_from_the_same_computation_as_the_policy(tiny_run):

@@ -4,13 +4,11 @@ from __future__ import annotations
 
 import json
 
-import pytest
-
 from locodata.cli import main
 
 
 def test_eval_cli_json_and_files(tmp_path, capsys):
-    pytest.importorskip("matplotlib")
+    import matplotlib  # noqa: F401 - the plots extra (in dev) must be installed
     out = tmp_path / "eval"
     code = main(["eval", "--policy", "expert", "--expert", "trot", "--robots", "go1",
                  "--terrains", "flat,stairs:0.13", "--seconds", "1.0", "--episodes", "1",

@@ -22,8 +22,6 @@ def _copy_run(run, tmp_path, edit):
 
 
 def test_a_run_from_a_different_layout(tiny_run, tmp_path):
-    pytest.importorskip("torch")
-
     def add_term(cfg):
         cfg["layout"]["name"] = "with-foot-force"
         cfg["layout"]["terms"].append({"feature": "foot_force_xyz", "lag": 0,

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
+import matplotlib  # noqa: F401 - the plots extra (in dev) must be installed
 import pytest
 
-pytest.importorskip("matplotlib")
-
-from locodata.sim.eval_results import EvalResults  # noqa: E402
-from locodata.sim.evaluate import evaluate  # noqa: E402
-from locodata.sim.plots import plot_gait, plot_table, terrain_slug, write_plots  # noqa: E402
+from locodata.sim.eval_results import EvalResults
+from locodata.sim.evaluate import evaluate
+from locodata.sim.plots import plot_gait, plot_table, terrain_slug, write_plots
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

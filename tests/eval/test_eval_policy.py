@@ -4,12 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch  # noqa: F401 - the bc extra (in dev) must be installed
+from tests_eval_helpers import TINY_WINDOW
 
-pytest.importorskip("torch")
-
-from tests_eval_helpers import TINY_WINDOW  # noqa: E402
-
-from locodata.sim.evaluate import commands_by_skill, evaluate, roles_of  # noqa: E402
+from locodata.sim.evaluate import commands_by_skill, evaluate, roles_of
 
 
 @pytest.fixture(scope="module")

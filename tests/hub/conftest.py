@@ -69,8 +69,8 @@ class RequestLog(logging.Handler):
 @pytest.fixture(scope="session")
 def moto_server():
     """moto's S3 server on 127.0.0.1 (a real HTTP endpoint s3fs talks to)."""
-    pytest.importorskip("s3fs")
-    server_mod = pytest.importorskip("moto.server")
+    import moto.server as server_mod
+    import s3fs  # noqa: F401 - the hub extra (in dev) must be installed
     saved = {k: os.environ.get(k) for k in ("AWS_ACCESS_KEY_ID", "AWS_SECRET_ACCESS_KEY",
                                             "AWS_DEFAULT_REGION")}
     os.environ.update(AWS_ACCESS_KEY_ID="testing", AWS_SECRET_ACCESS_KEY="testing",

@@ -5,19 +5,17 @@ from __future__ import annotations
 import shutil
 import subprocess
 
+import huggingface_hub as hf
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 import yaml
+from huggingface_hub.hf_api import RepoFile
 
 import locodata
 from locodata.publish import PublishError, publish_files
-
-hf = pytest.importorskip("huggingface_hub")
-from huggingface_hub.hf_api import RepoFile  # noqa: E402
-
-from locodata.publish_hub import (  # noqa: E402
+from locodata.publish_hub import (
     HubTarget,
     entry_from_repo_file,
     git_blob_sha1,
@@ -50,7 +48,7 @@ def test_card_front_matter(published, pool):
 
 
 def test_load_dataset_reads_frames_and_episodes_through_configs(published, pool):
-    datasets = pytest.importorskip("datasets")
+    import datasets
     frames = datasets.load_dataset(str(published), split="train")
     manifest = locodata.open(pool).manifest
     assert frames.num_rows == manifest.counts.frames

@@ -157,7 +157,7 @@ def test_cli_publish_and_refusal(pool, tmp_path, capsys):
 
 
 def test_composed_setting_view_publishes_with_its_role_table(tmp_path):
-    composer = pytest.importorskip("locodata.composer")
+    from locodata import composer
     from locodata.synthetic import make_synthetic_dataset
 
     make_synthetic_dataset(tmp_path / "pool", robots=["go1", "stoch3", "aliengo"],

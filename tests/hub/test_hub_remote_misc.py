@@ -22,7 +22,7 @@ class _QuietHandler(SimpleHTTPRequestHandler):
 
 
 def test_open_over_plain_http(pool, tmp_path):
-    pytest.importorskip("aiohttp")
+    import aiohttp  # noqa: F401 - fsspec's HTTP filesystem needs it (s3fs, in dev)
     out = tmp_path / "site"
     locodata.publish(pool, f"file://{out}")
     server = ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(_QuietHandler,

@@ -7,14 +7,13 @@ import json
 
 import numpy as np
 import pytest
+import s3fs
 
 import locodata
 from locodata.cli import main
 from locodata.errors import FormatError
 from locodata.publish import PublishError
 from locodata.remote import locator_of, open_remote, prefetch
-
-pytest.importorskip("s3fs")
 
 
 def _publish(pool, s3, prefix="pool"):
@@ -142,7 +141,6 @@ def test_cli_publish_with_storage_options_and_env_endpoint(pool, s3, monkeypatch
     assert "uploaded" in capsys.readouterr().out
     monkeypatch.setenv("AWS_ENDPOINT_URL", options["endpoint_url"])
     # with the endpoint in the environment, plain URLs work everywhere (validate, info, open)
-    s3fs = pytest.importorskip("s3fs")
     s3fs.S3FileSystem.clear_instance_cache()
     errors = [p for p in locodata.validate(f"s3://{bucket}/cli") if p.severity == "error"]
     assert errors == []

@@ -107,7 +107,6 @@ collect(out, "go1", "flat", episodes=3, seconds=0.4, seed=3, progress=hold)
 
 
 def test_a_second_collector_is_refused_and_nothing_is_duplicated(tmp_path):
-    pytest.importorskip("mujoco")
     from locodata.cli import main
 
     out, gate = tmp_path / "pool", tmp_path / "go-on"
@@ -134,7 +133,6 @@ def test_a_second_collector_is_refused_and_nothing_is_duplicated(tmp_path):
 
 
 def test_collect_refusal_message_is_one_line(tmp_path, capsys):
-    pytest.importorskip("mujoco")
     from locodata.cli import main
     from locodata.sim.collect import RUN_LOCK_NAME
 

@@ -34,8 +34,6 @@ def pick_points(name: str, events: int, n: int) -> list[int]:
 
 @pytest.mark.parametrize("name", sorted(CI_POINTS))
 def test_sigkill_points(kill_sources, tmp_path, name):
-    if name == "collect":
-        pytest.importorskip("mujoco")  # the sim extra (installed in CI)
     sc = kill_sources[name]
     events = reference_run(sc, tmp_path / "w")
     assert events > 5

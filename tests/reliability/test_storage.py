@@ -233,7 +233,6 @@ def test_writer_into_a_read_only_place(tmp_path):
 
 
 def test_collect_into_a_full_disk_then_resume(tmp_path, capsys):
-    pytest.importorskip("mujoco")
     from locodata.cli import main
 
     args = ["collect", "--robots", "go1", "--terrains", "flat", "--episodes", "6", "--seconds",

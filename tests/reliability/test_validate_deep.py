@@ -94,7 +94,6 @@ def test_every_problem_in_one_run(damaged, capsys):
 
 @pytest.fixture(scope="module")
 def sim_pool(tmp_path_factory):
-    pytest.importorskip("mujoco")
     root = tmp_path_factory.mktemp("replay") / "pool"
     assert main(["collect", "--robots", "go1", "--terrains", "flat", "--episodes", "3",
                  "--seconds", "5", "--pushes", "--seed", "2", "--out", str(root)]) == 0
@@ -131,7 +130,6 @@ def test_replay_reports_a_tampered_episode(sim_pool, tmp_path, capsys):
 
 
 def test_replay_of_a_dataset_without_sim_episodes_warns(dataset_template):
-    pytest.importorskip("mujoco")
     from locodata.sim.replay import check_replay
 
     rows = locodata.open(dataset_template.root).episode_rows()

@@ -8,14 +8,14 @@ import os
 import sys
 from pathlib import Path
 
+import mujoco  # noqa: F401 - the sim extra (in dev) must be installed
 import numpy as np
 import pytest
+import ray
 
-pytest.importorskip("mujoco")
-
-import locodata  # noqa: E402
-from locodata.cli import main  # noqa: E402
-from locodata.sim.collect import CollectError, collect, episode_seed  # noqa: E402
+import locodata
+from locodata.cli import main
+from locodata.sim.collect import CollectError, collect, episode_seed
 
 HERE = Path(__file__).parent
 ARGS = dict(robots="go1", terrains="flat", episodes=3, seconds=1.0, pushes=True, seed=11)
@@ -38,7 +38,6 @@ def flaky(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def cluster(flaky):
-    ray = pytest.importorskip("ray", reason="the Ray backend needs the 'ray' extra (in dev)")
     path = os.pathsep.join(p for p in (str(HERE), os.environ.get("PYTHONPATH", "")) if p)
     runtime_env = {  # the workers register the flaky expert at start-up
         "env_vars": {"PYTHONPATH": path, "LOCODATA_FLAKY_DIR": os.environ["LOCODATA_FLAKY_DIR"]},

@@ -10,15 +10,13 @@ import sys
 
 import numpy as np
 import pytest
+import safetensors  # noqa: F401 - the bc extra (in dev) must be installed
+import torch
+from locodata.bc import distributed as dd
+from locodata.bc.checkpoint import load_tensors
+from locodata.bc.train import TrainConfig, Trainer
 
-torch = pytest.importorskip("torch")
-pytest.importorskip("safetensors")
-
-from locodata.bc import distributed as dd  # noqa: E402
-from locodata.bc.checkpoint import load_tensors  # noqa: E402
-from locodata.bc.train import TrainConfig, Trainer  # noqa: E402
-
-from locodata.errors import LocoDataError  # noqa: E402
+from locodata.errors import LocoDataError
 
 STEPS, BATCH, SEED = 3, 5, 2  # batch 5 over 2 ranks: 3 + 2 episodes, unequal frame counts
 

@@ -2,7 +2,5 @@
 
 from __future__ import annotations
 
-import pytest
-
-pytest.importorskip("mujoco")
-pytest.importorskip("gymnasium")
+import gymnasium  # noqa: F401 - the sim extra (in dev) must be installed
+import mujoco  # noqa: F401 - the sim extra (in dev) must be installed

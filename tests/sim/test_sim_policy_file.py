@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 import numpy as np
+import onnx
+import onnxruntime  # noqa: F401 - the bc extra (in dev) must be installed
 import pytest
+import torch
 
 from locodata import robots
 from locodata.sim import LocoEnv, make_expert
 from locodata.sim.experts import ExpertError
 from locodata.sim.experts.policy_file import ADAPTERS, TYPE_MAJOR, PolicyFileExpert
-
-onnx = pytest.importorskip("onnx")
-pytest.importorskip("onnxruntime")
 
 
 def linear_onnx(path, weight, bias):
@@ -61,7 +61,6 @@ def test_onnx_input_width_mismatch_is_clear(tmp_path):
 
 
 def test_torchscript_policy_with_isaaclab_joint_order(tmp_path):
-    torch = pytest.importorskip("torch")
     torch.manual_seed(0)
     net = torch.nn.Linear(48, 12)
     path = tmp_path / "policy.pt"

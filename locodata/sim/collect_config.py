@@ -1,0 +1,161 @@
+"""What a collection run will do: its validated configuration and the fixed order of its
+episodes with their seeds (every seed derived from the run seed, robot id, terrain and episode
+number, so the data does not depend on workers or backend).
+
+Example:
+    >>> config = make_config("go1", "flat", episodes=2, seconds=2.0)   # doctest: +SKIP
+    >>> [t.seed for t in plan_tasks(config)]                           # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import zlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from locodata.errors import LocoDataError
+from locodata.models import RobotSpec
+from locodata.sim.terrains import check_feasible, make_terrain
+from locodata.terrain import TerrainSpec, parse_terrains
+
+DEFAULT_NOISE = 0.2
+
+
+class CollectError(LocoDataError):
+    """Bad collection arguments or an output that cannot be written or resumed."""
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    """Everything that determines a collection run's data (stored in the manifest)."""
+
+    robots: tuple[RobotSpec, ...]
+    terrains: tuple[str, ...]
+    episodes: int
+    seconds: float
+    expert: str = "auto"
+    seed: int = 0
+    noise: float = DEFAULT_NOISE
+    pushes: bool = False
+    successful_only: bool = False
+    command_vx: tuple[float, float] = (1.0, 1.0)
+
+    def fingerprint(self) -> dict[str, Any]:
+        """The JSON-serialisable parameters a resumed run must match."""
+        return {
+            "robots": [r.id for r in self.robots],
+            "terrains": list(self.terrains),
+            "episodes": self.episodes,
+            "seconds": self.seconds,
+            "expert": self.expert,
+            "seed": self.seed,
+            "noise": self.noise,
+            "pushes": self.pushes,
+            "successful_only": self.successful_only,
+            "command_vx": list(self.command_vx),
+        }
+
+
+@dataclass(frozen=True)
+class EpisodeTask:
+    """One episode to run: its position in the run's fixed order and its seed."""
+
+    index: int
+    robot: int
+    terrain: str
+    number: int
+    seed: int
+
+
+
+def episode_seed(seed: int, robot_id: str, terrain: str, number: int) -> int:
+    """The seed of one episode, independent of the other robots and terrains of the run."""
+    ss = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, zlib.crc32(robot_id.encode()),
+                                 zlib.crc32(terrain.encode()), int(number)])
+    return int(ss.generate_state(1)[0] & 0x7FFFFFFF)
+
+
+def plan_tasks(config: CollectConfig) -> list[EpisodeTask]:
+    """All episodes of a run in their fixed order: robot, then terrain, then episode."""
+    tasks = []
+    for r_i, robot in enumerate(config.robots):
+        for terrain in config.terrains:
+            for k in range(config.episodes):
+                tasks.append(EpisodeTask(len(tasks), r_i, terrain, k,
+                                         episode_seed(config.seed, robot.id, terrain, k)))
+    return tasks
+
+
+def _parse_command(command_vx: float | str | Sequence[float]) -> tuple[float, float]:
+    if isinstance(command_vx, str):
+        parts = command_vx.split(":")
+        try:
+            values = [float(p) for p in parts]
+        except ValueError:
+            raise CollectError(f"bad --command-vx '{command_vx}': use V or LO:HI") from None
+    elif isinstance(command_vx, int | float):
+        values = [float(command_vx)]
+    else:
+        values = [float(v) for v in command_vx]
+    if len(values) == 1:
+        values = values * 2
+    if len(values) != 2 or not all(np.isfinite(values)) or values[0] > values[1]:
+        raise CollectError(f"bad command_vx {command_vx}: one speed or LO:HI with LO <= HI")
+    return values[0], values[1]
+
+
+def make_config(
+    robots: str | Sequence[str | RobotSpec],
+    terrains: str | Sequence[str | TerrainSpec],
+    *,
+    episodes: int,
+    seconds: float,
+    expert: str = "auto",
+    seed: int = 0,
+    noise: float = DEFAULT_NOISE,
+    pushes: bool = False,
+    successful_only: bool = False,
+    command_vx: float | str | Sequence[float] = 1.0,
+) -> CollectConfig:
+    """Validate the arguments (robots, terrains, feasibility, experts, models) up front.
+
+    Raises:
+        LocoDataError: one line naming what is wrong; nothing has been written.
+    """
+    from locodata import robots as registry
+    from locodata.sim.experts import make_expert
+    from locodata.sim.model import build_model
+
+    if isinstance(robots, str):
+        specs = registry.resolve(robots)
+    else:
+        specs = [r if isinstance(r, RobotSpec) else registry.get(r) for r in robots]
+    if isinstance(terrains, str):
+        terrain_specs = parse_terrains(terrains)
+    else:
+        terrain_specs = [t if isinstance(t, TerrainSpec) else TerrainSpec.parse(t)
+                         for t in terrains]
+    if not specs or not terrain_specs:
+        raise CollectError("collect needs at least one robot and one terrain")
+    if int(episodes) < 1:
+        raise CollectError(f"episodes must be at least 1, got {episodes}")
+    if not seconds > 0:
+        raise CollectError(f"seconds must be positive, got {seconds}")
+    if not noise >= 0:
+        raise CollectError(f"noise must be >= 0, got {noise}")
+    names = [str(t) for t in dict.fromkeys(str(t) for t in terrain_specs)]
+    for robot in specs:
+        build_model(robot, "flat")
+        for name in names:
+            terrain = make_terrain(name)
+            check_feasible(terrain, robot)
+            make_expert(expert, robot, terrain)
+    return CollectConfig(
+        robots=tuple(specs), terrains=tuple(names), episodes=int(episodes),
+        seconds=float(seconds), expert=expert, seed=int(seed), noise=float(noise),
+        pushes=bool(pushes), successful_only=bool(successful_only),
+        command_vx=_parse_command(command_vx),
+    )

@@ -1,0 +1,155 @@
+"""Running collection episodes: one process's :class:`EpisodeRunner` (one env and expert per
+robot × terrain) and the local pool of worker processes that run tasks in the run's order."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from locodata.features import PRIVILEGED_FEATURE_NAMES
+from locodata.sim.collect_config import CollectConfig, EpisodeTask
+from locodata.sim.kernels import FRAME_SLICES, FRAME_WIDTH
+
+OBS_FEATURES = ("joint_pos", "joint_vel", "projected_gravity", "base_ang_vel", "command")
+
+
+@dataclass
+class EpisodeResult:
+    """A finished episode: its arrays and what the episodes table records about it."""
+
+    task: EpisodeTask
+    robot_id: str
+    terrain: str
+    expert: str
+    command: tuple[float, float, float]
+    arrays: dict[str, np.ndarray]
+    success: bool
+    termination: str
+    perturbation: dict[str, Any]
+    mean_velocity: list[float]
+    expert_params: dict[str, Any]
+    sim_steps: int
+    seconds: float
+
+    @property
+    def length(self) -> int:
+        return int(next(iter(self.arrays.values())).shape[0])
+
+
+
+class EpisodeRunner:
+    """Runs episodes in one process, keeping one env and expert per robot × terrain."""
+
+    def __init__(self, config: CollectConfig) -> None:
+        self.config = config
+        self._cache: dict[tuple[int, str], tuple[Any, Any]] = {}
+
+    def _env_expert(self, task: EpisodeTask):
+        from locodata.sim.env import LocoEnv
+        from locodata.sim.experts import make_expert
+
+        key = (task.robot, task.terrain)
+        if key not in self._cache:
+            cfg = self.config
+            robot = cfg.robots[task.robot]
+            env = LocoEnv(robot, task.terrain, command=(cfg.command_vx[0], 0.0, 0.0),
+                          episode_seconds=cfg.seconds, action_noise=cfg.noise,
+                          pushes=cfg.pushes)
+            expert = make_expert(cfg.expert, robot, env.terrain)
+            self._cache[key] = (env, expert)
+        return self._cache[key]
+
+    def run(self, task: EpisodeTask) -> EpisodeResult:
+        """Run one episode and return its arrays (observation at t, action taken at t)."""
+        env, expert = self._env_expert(task)
+        cfg = self.config
+        lo, hi = cfg.command_vx
+        vx = lo if hi <= lo else float(np.random.default_rng([task.seed, 0xC0]).uniform(lo, hi))
+        command = (vx, 0.0, 0.0)
+        started = time.perf_counter()
+        obs, info = env.reset(seed=task.seed, options={"command": command})
+        expert.reset(env.robot, env.terrain, seed=task.seed)
+        n = env.max_steps
+        frames = np.empty((n, FRAME_WIDTH), np.float32)
+        actions = np.empty((n, 12), np.float32)
+        applied = np.empty((n, 12), np.float32)
+        priv = info["privileged"]
+        t = 0
+        while True:
+            action = expert.act(obs, priv)
+            frames[t] = env.last_frame
+            actions[t] = action
+            obs, _, terminated, truncated, info = env.step(action)
+            applied[t] = info["action_applied"]
+            priv = info["privileged"]
+            t += 1
+            if terminated or truncated:
+                break
+        arrays = {k: frames[:t, FRAME_SLICES[k]]
+                  for k in (*OBS_FEATURES, *PRIVILEGED_FEATURE_NAMES)}
+        arrays["action"] = actions[:t]
+        arrays["action_applied"] = applied[:t]
+        return EpisodeResult(
+            task=task, robot_id=env.robot.id, terrain=task.terrain, expert=expert.name,
+            command=command, arrays=arrays, success=bool(env.success),
+            termination=str(env.termination), perturbation=env.perturbation,
+            mean_velocity=[round(float(v), 4) for v in env.mean_velocity],
+            expert_params=expert.describe(), sim_steps=t * env.decimation,
+            seconds=time.perf_counter() - started,
+        )
+
+
+_WORKER: EpisodeRunner | None = None
+
+
+def _watch_parent(parent: int) -> None:
+    while True:
+        time.sleep(1.0)
+        if os.getppid() != parent:
+            os._exit(1)
+
+
+def _worker_init(config: CollectConfig, parent: int) -> None:
+    global _WORKER
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # A forked worker inherits the parent's SIGTERM handler (raise KeyboardInterrupt), which
+    # runs only in the main thread: delivered to the watcher thread while the main thread waits
+    # on the task queue, it would never run and Pool.terminate() would wait forever.
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
+    _WORKER = EpisodeRunner(config)
+
+
+def _worker_run(task: EpisodeTask) -> EpisodeResult:
+    assert _WORKER is not None
+    return _WORKER.run(task)
+
+
+@contextlib.contextmanager
+def local_results(config: CollectConfig, tasks: list[EpisodeTask],
+             workers: int) -> Iterator[Iterator[EpisodeResult]]:
+    if workers <= 1 or len(tasks) <= 1:
+        runner = EpisodeRunner(config)
+        yield (runner.run(t) for t in tasks)
+        return
+    import multiprocessing as mp
+
+    # fork on Linux (no re-import of __main__, works from notebooks and stdin); spawn elsewhere.
+    ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
+    pool = ctx.Pool(min(workers, len(tasks)), initializer=_worker_init,
+                    initargs=(config, os.getpid()))
+    try:
+        yield pool.imap(_worker_run, tasks, chunksize=1)
+        pool.close()
+    finally:
+        pool.terminate()
+        pool.join()
