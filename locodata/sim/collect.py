@@ -174,7 +174,8 @@ def collect(
         raise
     previous = _install_sigterm()
     try:
-        source = session.results(config, todo) if session else local_results(config, todo, workers)
+        source = session.results(config, todo) if session else local_results(
+            config, todo, workers, close_in_workers=(run_lock,))
         with writer, source as results:
             for result in results:
                 keep = result.success or not config.successful_only

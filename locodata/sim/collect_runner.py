@@ -118,8 +118,13 @@ def _watch_parent(parent: int) -> None:
             os._exit(1)
 
 
-def _worker_init(config: CollectConfig, parent: int) -> None:
+def _worker_init(config: CollectConfig, parent: int, close_fds: tuple[int, ...] = ()) -> None:
     global _WORKER
+    # A forked worker shares the parent's flock-ed descriptors (the run lock): keeping them
+    # would hold the lock after the parent is killed until the worker notices and exits.
+    for fd in close_fds:
+        with contextlib.suppress(OSError):
+            os.close(fd)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     # A forked worker inherits the parent's SIGTERM handler (raise KeyboardInterrupt), which
     # runs only in the main thread: delivered to the watcher thread while the main thread waits
@@ -135,8 +140,8 @@ def _worker_run(task: EpisodeTask) -> EpisodeResult:
 
 
 @contextlib.contextmanager
-def local_results(config: CollectConfig, tasks: list[EpisodeTask],
-             workers: int) -> Iterator[Iterator[EpisodeResult]]:
+def local_results(config: CollectConfig, tasks: list[EpisodeTask], workers: int,
+                  close_in_workers: tuple[int, ...] = ()) -> Iterator[Iterator[EpisodeResult]]:
     if workers <= 1 or len(tasks) <= 1:
         runner = EpisodeRunner(config)
         yield (runner.run(t) for t in tasks)
@@ -146,7 +151,8 @@ def local_results(config: CollectConfig, tasks: list[EpisodeTask],
     # fork on Linux (no re-import of __main__, works from notebooks and stdin); spawn elsewhere.
     ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
     pool = ctx.Pool(min(workers, len(tasks)), initializer=_worker_init,
-                    initargs=(config, os.getpid()))
+                    initargs=(config, os.getpid(),
+                              close_in_workers if ctx.get_start_method() == "fork" else ()))
     try:
         yield pool.imap(_worker_run, tasks, chunksize=1)
         pool.close()

@@ -175,3 +175,39 @@ def test_mjcf_without_the_expected_joints_writes_nothing(tmp_path):
     with pytest.raises(locodata.LocoDataError, match=r"lacks joint\(s\) \['RR_knee'\]"):
         collect(out, [robot], "flat", episodes=1, seconds=0.5)
     assert not out.exists()
+
+
+def test_killed_collector_releases_the_run_lock_at_once(tmp_path):
+    """Forked workers must not keep the run lock alive after their parent is killed, or an
+    immediate ``--resume`` is refused as if another collector were running."""
+    import fcntl
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from locodata.sim.collect import RUN_LOCK_NAME
+
+    target = tmp_path / "killed"
+    argv = ["collect", "--robots", "go1", "--terrains", "flat", "--episodes", "6",
+            "--seconds", "2", "--seed", "5", "--out", str(target), "--workers", "2"]
+    code = f"import sys; from locodata.cli import main; sys.exit(main({argv!r}))"
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None:
+        manifest = target / "locodata.json"
+        if manifest.exists() and json.loads(manifest.read_text())["counts"]["episodes"] >= 1:
+            break
+        time.sleep(0.02)
+    assert proc.poll() is None, "the collector finished before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    fd = os.open(target / RUN_LOCK_NAME, os.O_RDWR)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # raises if a worker still holds it
+    finally:
+        os.close(fd)
+    assert main(argv + ["--resume"]) == 0
+    assert locodata.validate(target) == []
