@@ -4,6 +4,12 @@ The built-in ``groq57`` is the paper's observation: joint_pos (12), joint_vel (1
 action at t-1 (12), action at t-2 (12), projected_gravity (3), base_ang_vel (3),
 command (3). Previous actions before the episode start are zero (``a_{-1} = a_{-2} = 0``).
 
+``groq57_applied`` is the same observation with the previous actions read, in the data, from
+``action_applied`` (what the robot was sent, DART noise included) instead of the clean label
+``action``: at deployment ``a_{t-1}`` is the policy's own output, which is what was applied. A
+term's ``source`` names the stored column it is read from when that differs from the signal it
+stands for (``Term("action", lag=1, source="action_applied")``).
+
 Example:
     >>> get_layout("groq57").dim
     57
@@ -37,16 +43,32 @@ class Term:
             episode; the paper's appendix-B ablation).
         lag: take the value ``lag`` frames earlier; zero before the episode start.
         relative_to_default: subtract the robot's ``default_joint_pos`` (joint features only).
+        source: the stored feature to read in datasets, when it is not ``feature`` itself
+            (e.g. ``action_applied`` for the ``action`` history); deployment still feeds
+            ``feature`` (for ``action``: the policy's own previous outputs).
     """
 
     feature: str
     lag: int = 0
     relative_to_default: bool = False
+    source: str | None = None
+
+    @property
+    def stored(self) -> str:
+        """The stored feature this term reads from a dataset."""
+        return self.source or self.feature
 
     @property
     def label(self) -> str:
-        name = self.feature + ("_rel" if self.relative_to_default else "")
+        name = self.stored + ("_rel" if self.relative_to_default else "")
         return f"{name}@-{self.lag}" if self.lag else name
+
+    def to_dict(self) -> dict:
+        d = {"feature": self.feature, "lag": self.lag,
+             "relative_to_default": self.relative_to_default}
+        if self.source is not None:  # runs without it stay readable by older versions
+            d["source"] = self.source
+        return d
 
 
 @dataclass(frozen=True)
@@ -61,13 +83,13 @@ class Layout:
         for t in self.terms:
             if t.feature == ROBOT_ENCODING:
                 out.append(len(ROBOT_ENCODING_NAMES))
-            elif t.feature not in features:
+            elif t.stored not in features:
                 raise SelectionError(
-                    f"layout '{self.name}' needs feature '{t.feature}', which the dataset lacks"
+                    f"layout '{self.name}' needs feature '{t.stored}', which the dataset lacks"
                     f" (has: {', '.join(features)})"
                 )
             else:
-                out.append(features[t.feature].width)
+                out.append(features[t.stored].width)
         return out
 
     @property
@@ -81,8 +103,8 @@ class Layout:
         """Stored features this layout reads."""
         seen: list[str] = []
         for t in self.terms:
-            if t.feature != ROBOT_ENCODING and t.feature not in seen:
-                seen.append(t.feature)
+            if t.feature != ROBOT_ENCODING and t.stored not in seen:
+                seen.append(t.stored)
         return seen
 
     def names(self, features: Mapping[str, FeatureSpec]) -> list[str]:
@@ -92,12 +114,12 @@ class Layout:
             if t.feature == ROBOT_ENCODING:
                 sub = ROBOT_ENCODING_NAMES
             else:
-                sub = features[t.feature].names or [str(i) for i in range(w)]
+                sub = features[t.stored].names or [str(i) for i in range(w)]
             out.extend(f"{t.label}.{s}" for s in sub)
         return out
 
     def to_dict(self) -> dict:
-        return {"name": self.name, "terms": [t.__dict__.copy() for t in self.terms]}
+        return {"name": self.name, "terms": [t.to_dict() for t in self.terms]}
 
     @classmethod
     def from_dict(cls, d: Mapping) -> Layout:
@@ -140,7 +162,7 @@ class Layout:
             else:
                 ok = valid & (frame_index >= t.lag)
                 src = np.where(ok, index - t.lag, 0)
-                vals = columns[t.feature][src]
+                vals = columns[t.stored][src]
                 if vals.ndim == len(shape):
                     vals = vals[..., None]
                 if t.relative_to_default:
@@ -176,6 +198,18 @@ LAYOUTS: dict[str, Layout] = {
             Term("joint_vel"),
             Term("action", lag=1),
             Term("action", lag=2),
+            Term("projected_gravity"),
+            Term("base_ang_vel"),
+            Term("command"),
+        ),
+    ),
+    "groq57_applied": Layout(
+        "groq57_applied",
+        (
+            Term("joint_pos"),
+            Term("joint_vel"),
+            Term("action", lag=1, source="action_applied"),
+            Term("action", lag=2, source="action_applied"),
             Term("projected_gravity"),
             Term("base_ang_vel"),
             Term("command"),

@@ -181,7 +181,7 @@ class Loader:
         blocks: dict[tuple[str, bool], tuple[int, int]] = {}  # key -> (column, width)
         term_keys: list[tuple[str, bool] | None] = []
         for t, w in zip(self.layout.terms, widths, strict=True):
-            key = None if t.feature == ROBOT_ENCODING else (t.feature, t.relative_to_default)
+            key = None if t.feature == ROBOT_ENCODING else (t.stored, t.relative_to_default)
             if key is not None and key not in blocks:
                 blocks[key] = (sum(b[1] for b in blocks.values()), w)
             term_keys.append(key)

@@ -129,9 +129,9 @@ def layout_normalization(
         if t.feature == ROBOT_ENCODING:
             entry = _section(stats, "derived").get(ROBOT_ENCODING)
         elif t.relative_to_default:
-            entry = _section(stats, "derived").get(f"{t.feature}_rel")
+            entry = _section(stats, "derived").get(f"{t.stored}_rel")
         else:
-            entry = _section(stats, "global").get(t.feature)
+            entry = _section(stats, "global").get(t.stored)
         if entry is not None and not isinstance(entry, Mapping):
             raise SelectionError(f"stats: the entry for layout term '{t.label}' is not an object")
         if entry is None:

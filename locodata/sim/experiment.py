@@ -40,6 +40,10 @@ class Scale:
     warmup: int
     window: int = 100
     model: dict[str, Any] = field(default_factory=dict)
+    # the previous actions in the observation come from the applied (noisy) action: with the
+    # clean label there (``groq57``) every policy trained on flat + crawl data fell within a
+    # second, flat ground included (docs/results.md, "Mixed flat + stair data")
+    layout: str = "groq57_applied"
     stair_heights: tuple[float, ...] = (0.13, 0.17)
     noise: float = 0.2
     stair_noise: float | None = None  # None: ``noise``; the crawl may not tolerate 0.2
@@ -67,8 +71,10 @@ SCALES: dict[str, Scale] = {
                    stair_seconds=90.0, train_steps=150, train_batch=64, warmup=15,
                    model={"emb_dim": 32, "gru_hidden": 32, "mlp_hidden": 128}, window=50,
                    stair_noise=0.05),
+    # the built-in crawl falls at DART σ ≥ 0.1 (Go1, 13 cm: 1/8 succeed at 0.1, 0/4 at 0.2)
     "paper": Scale("paper", flat_episodes=100, flat_seconds=60.0, stair_episodes=50,
                    stair_seconds=120.0, train_steps=2000, train_batch=400, warmup=50,
+                   stair_noise=0.05,
                    eval_terrains="stairs:0.13,stairs:0.17,stairs:0.21,stairs:0.25,stairs:0.29,"
                                  "slope:25,slope:30,slope:40,rough-slope:25,rough-slope:30,"
                                  "rough-slope:40,flat",
@@ -77,8 +83,9 @@ SCALES: dict[str, Scale] = {
 
 
 #: The demo's setting: flat walking from Go1 and Stoch3; Aliengo, B1 and A1 are unseen. Stairs
-#: are evaluated zero-shot. (At demo scale, adding the built-in stair crawl's data made every
-#: policy we trained fall within about a second, flat ground included; see docs/results.md.)
+#: are evaluated zero-shot. (No student of the built-in stair crawl climbs yet, and with the
+#: clean previous actions of ``groq57`` its data made policies fall on flat ground too; see
+#: docs/results.md, "Mixed flat + stair data".)
 DEMO_SETTING = SettingSpec(name="demo", description="flat from Go1 and Stoch3",
                            flat=["go1", "stoch3"], stair=[])
 
@@ -223,6 +230,21 @@ def compose_setting(setting: SettingLike, pools: list[Path], root: Path, scale: 
 
 
 # ------------------------------------------------------------------------------ train
+def training_layout(scale: Scale, ds: Any) -> tuple[str, str]:
+    """The layout to train ``ds`` with, and a note where it differs from ``scale.layout``.
+
+    A dataset recorded without ``action_applied`` (no DART noise, or not from ``collect``)
+    trains on ``groq57``: its applied actions are its labels.
+    """
+    from locodata.layouts import get_layout
+
+    missing = [f for f in get_layout(scale.layout).features if f not in ds.features]
+    if missing == ["action_applied"]:
+        return "groq57", (f"layout groq57 instead of {scale.layout}: the data has no"
+                          " action_applied")
+    return scale.layout, ""
+
+
 def train_setting(setting: str, data: Path, root: Path, scale: Scale, *, seed: int,
                   reporter: Reporter, threads: int | None = None) -> Path:
     """Train (or resume, or reuse) the policy of one setting."""
@@ -235,14 +257,18 @@ def train_setting(setting: str, data: Path, root: Path, scale: Scale, *, seed: i
         return run
     resume = (run / "trainer.json").exists()
     # the loader draws with replacement when B exceeds the episodes: cap B at the data size
-    batch = min(scale.train_batch, locodata.open(str(data)).num_episodes)
+    ds = locodata.open(str(data))
+    batch = min(scale.train_batch, ds.num_episodes)
+    layout, note = training_layout(scale, ds)
+    if note:
+        reporter.info(f"  {note}")
     cfg = TrainConfig(data=str(data), out=str(run), steps=scale.train_steps, batch=batch,
-                      warmup=scale.warmup, window=scale.window,
+                      warmup=scale.warmup, window=scale.window, layout=layout,
                       model=dict(scale.model), seed=seed, threads=threads,
                       save_every=max(1, scale.train_steps // 4),
                       log_every=max(1, min(10, scale.train_steps // 4)))
     reporter.stage(f"train setting {setting}", f"{scale.train_steps} epochs of {batch}"
-                   " episodes" + (" (resuming)" if resume else ""),
+                   f" episodes, layout {layout}" + (" (resuming)" if resume else ""),
                    total=scale.train_steps)
     rep = train(cfg, resume=resume, progress=reporter.train_progress)
     reporter.info(f"  loss {rep.loss_first:+.4f} → {rep.loss_last:+.4f},"

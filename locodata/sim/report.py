@@ -79,7 +79,8 @@ def comparison_markdown(outcomes: list[Any], shared: Any, scale: Any,
         f" σ={scale.noise if scale.stair_noise is None else scale.stair_noise:g})."
         f" Training: {scale.train_steps} epochs of ≤"
         f"{scale.train_batch} episodes, warm-up {scale.warmup}, window {scale.window},"
-        f" model {scale.model or 'paper defaults'}. Evaluation: {scale.eval_episodes}"
+        f" model {scale.model or 'paper defaults'}, layout `{scale.layout}`."
+        f" Evaluation: {scale.eval_episodes}"
         " episode(s) per cell"
         + (", commands from the data (`--command-from-data`)." if scale.command_from_data
            else f", command {scale.flat_command_vx:g} m/s."),
