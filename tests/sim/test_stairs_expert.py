@@ -1,4 +1,5 @@
-"""The built-in stairs expert: registration, a real climb, determinism, safe footholds."""
+"""The built-in stairs expert: registration, a real climb, determinism, safe footholds,
+the clearance-checked foothold choice, the spread limit and the predictive rollouts."""
 
 from __future__ import annotations
 
@@ -19,9 +20,10 @@ from locodata.sim.experts.crawl_plan import CrawlPlanner, PlannerSettings  # noq
 from locodata.sim.terrains import make_terrain  # noqa: E402
 
 
-def _run(robot: str, terrain: str, seed: int, seconds: float, steps: int | None = None):
+def _run(robot: str, terrain: str, seed: int, seconds: float, steps: int | None = None,
+         **params):
     env = LocoEnv(robot, terrain, command=(0.2, 0.0, 0.0), episode_seconds=seconds)
-    expert = make_expert("auto", env.robot, env.terrain)
+    expert = make_expert("auto", env.robot, env.terrain, **params)
     obs, info = env.reset(seed=seed)
     expert.reset(env.robot, env.terrain, seed=seed)
     priv = info["privileged"]
@@ -43,8 +45,8 @@ def test_auto_picks_the_stairs_expert_on_stairs_only():
     assert make_expert("stairs", robot, "flat").name == "stairs"
 
 
-def test_climbs_all_eight_steps_of_13cm_stairs():
-    env, _ = _run("stoch3", "stairs:0.13", seed=0, seconds=110.0)
+def test_climbs_all_eight_steps_of_17cm_stairs_with_the_smallest_robot():
+    env, _ = _run("go1", "stairs:0.17", seed=0, seconds=110.0)
     assert env.termination == "success", env.termination
     assert env.success
     feet = env.data.geom_xpos[env.info.foot_geoms]
@@ -120,3 +122,85 @@ def test_compiled_kernels_match_the_numpy_reference():
     force = np.empty((4, 3))
     K.stance_forces(*args, 4.0, 4.0, 0.5, 1e-4, force)
     np.testing.assert_allclose(force, stance_forces(*args), atol=1e-9)
+
+
+def test_rule_only_expert_climbs_13cm_stairs():
+    env, _ = _run("stoch3", "stairs:0.13", seed=0, seconds=110.0, predict=False)
+    assert env.termination == "success", env.termination
+
+
+def test_rollout_reproduces_the_real_episode_from_the_privileged_state():
+    from locodata.sim.experts.crawl_predict import RolloutPredictor
+
+    env = LocoEnv("aliengo", "stairs:0.17", command=(0.2, 0.0, 0.0), episode_seconds=20.0)
+    expert = make_expert("stairs", env.robot, env.terrain, predict=False)
+    obs, info = env.reset(seed=1)
+    expert.reset(env.robot, env.terrain, seed=1)
+    priv = info["privileged"]
+    for _ in range(60):
+        obs, _, _, _, info = env.step(expert.act(obs, priv))
+        priv = info["privileged"]
+    predictor = RolloutPredictor(env.robot, env.terrain, expert.params)
+    twin = expert.clone()
+    predictor._set_state(obs, priv)
+    obs2, priv2 = obs, priv
+    for _ in range(50):
+        obs, _, _, _, info = env.step(expert.act(obs, priv))
+        priv = info["privileged"]
+        obs2, _, _, _, info2 = predictor.env.step(twin.act(obs2, priv2))
+        priv2 = info2["privileged"]
+    np.testing.assert_allclose(priv2["base_pos"], priv["base_pos"], atol=1e-4)
+    np.testing.assert_allclose(priv2["foot_pos"], priv["foot_pos"], atol=1e-4)
+
+
+def test_predictive_expert_is_deterministic_and_rolls_out_each_leg_step():
+    runs = []
+    for _ in range(2):
+        env = LocoEnv("go1", "stairs:0.17", command=(0.2, 0.0, 0.0), episode_seconds=4.0)
+        expert = make_expert("stairs", env.robot, env.terrain)
+        obs, info = env.reset(seed=2)
+        expert.reset(env.robot, env.terrain, seed=2)
+        priv, actions = info["privileged"], []
+        for _ in range(110):
+            actions.append(expert.act(obs, priv))
+            obs, _, _, _, info = env.step(actions[-1])
+            priv = info["privileged"]
+        runs.append(np.array(actions))
+        assert expert.predictor is not None
+        assert expert.predictor.rollouts >= expert.plans_made - 1 > 0
+    np.testing.assert_array_equal(runs[0], runs[1])
+    assert make_expert("stairs", env.robot, env.terrain, predict=False).predictor is None
+
+
+def _go1_step_up_case():
+    """Go1 on 17 cm stairs (measured in a failing episode): FR about to step onto tread 2
+    with both rear feet still on the ground."""
+    anchors = np.array([[1.214, 0.144, 0.19], [1.106, -0.101, 0.19], [0.805, 0.144, 0.02],
+                        [0.897, -0.101, 0.02]])
+    return anchors, np.array([1.026, 0.043, 0.415]), np.radians(29.2)
+
+
+def test_clearance_check_avoids_a_foothold_that_lays_the_calf_on_the_nosing():
+    robot = robots.get("go1")
+    terrain = make_terrain("stairs:0.17")
+    anchors, base, pitch = _go1_step_up_case()
+    offset = np.zeros(3)
+    old = CrawlPlanner(robot, terrain, PlannerSettings(min_gap=None, max_spread=None))
+    plan_old = old.plan(anchors, 1, 0.0, base, offset, 0.02, pitch)
+    assert plan_old.terms["gap"] < 0.0  # the rule foothold alone: calf into the nosing
+    new = CrawlPlanner(robot, terrain, PlannerSettings(min_gap=0.0, max_spread=None))
+    plan_new = new.plan(anchors, 1, 0.0, base, offset, 0.02, pitch)
+    assert plan_new.terms["gap"] >= 0.0
+    assert plan_new.terms["reach"] == 0.0
+    assert plan_new.foothold[0] < plan_old.foothold[0]
+
+
+def test_spread_limit_keeps_the_front_foothold_near_the_rear_feet():
+    robot = robots.get("go1")
+    terrain = make_terrain("stairs:0.17")
+    anchors, base, pitch = _go1_step_up_case()
+    settings = PlannerSettings(min_gap=None, max_spread=0.1)
+    plan = CrawlPlanner(robot, terrain, settings).plan(anchors, 1, 0.0, base, np.zeros(3),
+                                                      0.02, pitch)
+    spacing = robot.hip_offsets[0][0] - robot.hip_offsets[2][0]
+    assert plan.foothold[0] <= 0.805 + spacing * np.cos(pitch) + 0.1 + 1e-9

@@ -27,6 +27,7 @@ Example:
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,10 +44,25 @@ from locodata.sim.experts.crawl_geometry import (
 )
 from locodata.sim.terrains import Terrain
 
+_DEBUG = bool(os.environ.get("CRAWL_DEBUG"))
+
 
 @dataclass(frozen=True)
 class PlannerSettings:
-    """The planner's share of the crawl parameters (see :class:`CrawlParams`)."""
+    """The planner's share of the crawl parameters (see :class:`CrawlParams`).
+
+    Among them: ``min_gap`` (None: off) — of the foothold alternatives on the treads (up to
+    ``gap_choices`` per tread band) take the rule foothold if its thighs, calves and trunk
+    clear the terrain by ``min_gap`` m in the planned pose (reach kept, CoM margin ≥ 0.8 of
+    the inset, CoM back-off ≤ ``max_backoff``), else the clear one nearest the nominal
+    foothold, else the clearest; a pose that does not clear is first raised/pitched over the
+    grid ``repair_height`` (leg lengths) × ``repair_pitch`` (deg). ``max_spread`` (None: off)
+    — a front foothold at most this far ahead of the rearmost foot plus the hip spacing
+    (along the pitched trunk). ``alternatives`` — keep the alternatives in ``options`` (for
+    the predictive layer) even without ``min_gap``; ``pitch_from_feet`` blends the terrain
+    pitch with the feet's front-rear slope; ``pitch_tries`` are pitch offsets (deg) the rule
+    pose tries before backing the CoM off.
+    """
 
     stride: float = 0.30
     lead: float = 0.625
@@ -78,6 +94,15 @@ class PlannerSettings:
     reach_backoff: float = 0.2
     calf_slope: float = 0.0
     reach_swing: float = 0.28
+    min_gap: float | None = 0.0
+    gap_choices: int = 3
+    alternatives: bool = False
+    max_spread: float | None = 0.57
+    repair_height: tuple[float, ...] = (0.0,)
+    repair_pitch: tuple[float, ...] = (0.0,)
+    max_backoff: float = 0.04
+    pitch_from_feet: float = 0.0
+    pitch_tries: tuple[float, ...] = (0.0,)
 
 
 @dataclass
@@ -150,7 +175,7 @@ class CrawlPlanner:
     # ------------------------------------------------------------------------- footholds
     def foothold_candidates(self, nominal: float, current: float, hip: float,
                             leg: int = 0, hip_z: float | None = None,
-                            y: float = 0.0) -> np.ndarray:
+                            y: float = 0.0, limit: float = math.inf) -> np.ndarray:
         """Foothold x candidates for a foot at ``current`` whose nominal target is ``nominal``.
 
         Without the search, the single safe x nearest to the nominal one, at most
@@ -160,7 +185,7 @@ class CrawlPlanner:
         """
         s = self.s
         stairs = self.stairs if leg < 2 else self.rear_stairs
-        one_tread = stairs.next_tread_limit(current, s.max_treads)
+        one_tread = min(stairs.next_tread_limit(current, s.max_treads), limit)
         if not s.search:
             lo = current + s.min_progress
             hi = min(hip + s.max_reach * self.leg, one_tread)
@@ -172,7 +197,10 @@ class CrawlPlanner:
                 ok = xs - hip <= s.calf_slope * (hip_z - ground)
                 if ok.any() and not ok.all():
                     hi = float(xs[ok].max())
-            return np.array([stairs.choose(nominal, lo, hi)])
+            first = stairs.choose(nominal, lo, hi)
+            if (s.min_gap is None and not s.alternatives) or not stairs.is_stairs:
+                return np.array([first])
+            return np.array([first] + self._band_choices(stairs, nominal, lo, hi))
         lo = current + s.min_progress
         hi = min(current + s.max_step * s.stride, one_tread)
         nominal = min(max(nominal, lo), hi)
@@ -189,6 +217,17 @@ class CrawlPlanner:
             behind = bands[bands[:, 0] <= hi]
             out = [min(behind[-1, 1], hi)] if len(behind) else [nominal]
         return np.unique(np.round(out, 4))
+
+    def _band_choices(self, stairs: StairGeometry, nominal: float, lo: float,
+                      hi: float) -> list[float]:
+        """Alternatives to the nominal foothold: on each tread band within [lo, hi], the
+        point nearest the nominal one and the band's ends."""
+        out = []
+        for a, b in stairs.bands():
+            a, b = max(a, lo), min(b, hi)
+            if a <= b:
+                out += [min(max(nominal, a), b), a, b][: self.s.gap_choices]
+        return out
 
     def terrain_pitch(self, base_xy: np.ndarray, heading: float) -> float:
         """Nose-up slope between ground windows under the front and rear hips."""
@@ -207,6 +246,11 @@ class CrawlPlanner:
         mean height carried along that slope to the trunk's position."""
         h = np.array([math.cos(heading), math.sin(heading)])
         pitch = self.terrain_pitch(base_xy, heading)
+        w = self.s.pitch_from_feet
+        if w > 0.0:
+            rise = float(feet[:2, 2].mean() - feet[2:, 2].mean())
+            spacing = float(self.hip[:2, 0].mean() - self.hip[2:, 0].mean())
+            pitch = (1.0 - w) * pitch + w * math.atan2(rise, spacing)
         behind = float((base_xy - feet[:, :2].mean(0)) @ h)
         z = float(feet[:, 2].mean()) + self.s.height_factor * self.h0 + math.tan(pitch) * behind
         return pitch, z
@@ -224,13 +268,19 @@ class CrawlPlanner:
         for back in np.arange(0.0, self.s.reach_backoff + 1e-9, 0.02):
             com = project_into_triangle(centre - back * h, support, self.s.inset)
             base_xy = com - com_offset[:2]
-            pitch, z = self._nominal_pose(base_xy, after, heading)
-            lo, hi = self._reach_interval(base_xy, z, pitch, heading, feet, legs)
-            if lo <= hi:
-                return com, z + min(max(0.0, lo), hi), pitch
-            if hi - lo > best_gap:
-                best, best_gap = (com, z + 0.5 * (lo + hi), pitch), hi - lo
+            pitch0, z0 = self._nominal_pose(base_xy, after, heading)
+            for dp in self.s.pitch_tries:
+                pitch = pitch0 + math.radians(dp)
+                behind = float((base_xy - after[:, :2].mean(0)) @ h)
+                z = z0 + (math.tan(pitch) - math.tan(pitch0)) * behind
+                lo, hi = self._reach_interval(base_xy, z, pitch, heading, feet, legs)
+                if lo <= hi:
+                    self._backoff = float(back)
+                    return com, z + min(max(0.0, lo), hi), pitch
+                if hi - lo > best_gap:
+                    best, best_gap = (com, z + 0.5 * (lo + hi), pitch), hi - lo
         assert best is not None
+        self._backoff = float(self.s.reach_backoff)
         return best
 
     def _reach_interval(self, base_xy: np.ndarray, z: float, pitch: float, heading: float,
@@ -265,8 +315,16 @@ class CrawlPlanner:
         along_now = float(current[:2] @ h)
         y_foot = centre_line + float(self.nominal_y[leg])
         best: StepPlan | None = None
+        options: list[tuple[float, StepPlan]] = []
         hip_z = float(base_now[2]) + math.sin(pitch_now) * float(self.hip[leg, 0])
-        for x in self.foothold_candidates(nominal, along_now, hip_x, leg, hip_z, y_foot):
+        limit = math.inf
+        if s.max_spread is not None and leg < 2 and self.stairs.is_stairs:
+            rear = float((anchors[2:, :2] @ h).min())
+            spacing = float(self.hip[:2, 0].mean() - self.hip[2:, 0].mean())
+            limit = max(rear + spacing * math.cos(pitch_now) + s.max_spread * self.leg,
+                        along_now + s.min_progress)
+        for x in self.foothold_candidates(nominal, along_now, hip_x, leg, hip_z, y_foot,
+                                          limit):
             xy = x * h + y_foot * across
             ground = float(self.terrain.ground_height(xy[0], xy[1]))
             foothold = np.array([xy[0], xy[1], ground + self.radius])
@@ -306,11 +364,62 @@ class CrawlPlanner:
                      - 0.02 * np.abs(pitch - pitch0) / 0.1
                      + s.progress_bonus * min(x - along_now, s.stride) / 0.1)
             i = int(np.argmax(score))
+            if s.min_gap is not None and not s.search and gap[i] < s.min_gap:
+                z_fix, p_fix, g_fix, v_fix = self._repair_pose(base[i], float(pitch[i]), heading,
+                                                               feet, legs, lows)
+                if g_fix - 20.0 * v_fix > gap[i] - 20.0 * violation[i]:
+                    base[i, 2], pitch[i], gap[i], violation[i] = z_fix, p_fix, g_fix, v_fix
+            terms = {"gap": float(gap[i]), "reach": float(violation[i]),
+                     "margin": float(margins[i // n_pose]), "ahead": float(overreach[i]),
+                     "back": 0.0 if s.search else self._backoff}
+            cand = StepPlan(foothold=foothold, com=coms[i // n_pose], z=float(base[i, 2]),
+                            pitch=float(pitch[i]), apex=float(path[-2, 2]),
+                            score=float(score[i]), terms=terms)
+            options.append((float(x), cand))
             if best is None or score[i] > best.score:
-                terms = {"gap": float(gap[i]), "reach": float(violation[i]),
-                         "margin": float(margins[i // n_pose]), "ahead": float(overreach[i])}
-                best = StepPlan(foothold=foothold, com=coms[i // n_pose], z=float(base[i, 2]),
-                                pitch=float(pitch[i]), apex=float(path[-2, 2]),
-                                score=float(score[i]), terms=terms)
+                best = cand
         assert best is not None
-        return best
+        self.options = [p for _, p in options]
+        if s.search:
+            return best
+        if s.min_gap is not None:
+            return self._pick_clear(options, nominal)
+        return options[0][1]
+
+    def _repair_pose(self, base: np.ndarray, pitch: float, heading: float, feet: np.ndarray,
+                     legs: np.ndarray, lows: np.ndarray) -> tuple[float, float, float, float]:
+        """Raise and pitch up the trunk (CoM fixed) to clear the legs by ``min_gap``:
+        (z, pitch, gap, reach violation) of the best pose of a small grid."""
+        s = self.s
+        dz = self.leg * np.asarray(s.repair_height)
+        dp = np.radians(np.asarray(s.repair_pitch))
+        zz, pp = (a.ravel() for a in np.meshgrid(dz, dp, indexing="ij"))
+        bases = np.repeat(base[None], zz.size, 0)
+        bases[:, 2] += zz
+        pitches = pitch + pp
+        gap, violation = self.model.evaluate(bases, yaw_pitch_matrices(heading, pitches), feet,
+                                             legs, heading, lows)
+        score = (np.minimum(gap, s.min_gap + 0.01) - 20.0 * violation
+                 - 1e-3 * (np.abs(zz) / self.leg + np.abs(pp)))
+        i = int(np.argmax(score))
+        return float(bases[i, 2]), float(pitches[i]), float(gap[i]), float(violation[i])
+
+    def _pick_clear(self, options: list[tuple[float, StepPlan]], nominal: float) -> StepPlan:
+        """The first rule foothold if its legs clear the terrain by ``min_gap`` within
+        reach, else the clear option nearest the nominal foothold, else the clearest."""
+        def clear(p: StepPlan) -> bool:
+            t = p.terms or {}
+            return (t["gap"] >= self.s.min_gap and t["reach"] <= 1e-6
+                    and t["margin"] >= 0.8 * self.s.inset and t["back"] <= self.s.max_backoff)
+
+        if _DEBUG:
+            for x, p in options:
+                print("   option", round(x, 3), {k: round(v, 3) for k, v in p.terms.items()},
+                      "clear" if clear(p) else "")
+        if clear(options[0][1]):
+            return options[0][1]
+        ok = [(abs(x - nominal), i) for i, (x, p) in enumerate(options) if clear(p)]
+        if ok:
+            return options[min(ok)[1]][1]
+        return max(options, key=lambda o: o[1].terms["gap"] - 20.0 * o[1].terms["reach"]
+                   - o[1].terms["ahead"])[1]

@@ -23,6 +23,19 @@ Each leg step is plan → shift → settle → swing → load:
   apex and retries; a CoM leaving the support triangle aborts the swing (foot straight down).
 - **load**: hold the new foothold for ``load_time`` before the next leg.
 
+Two geometric checks shape each plan (:class:`~locodata.sim.experts.crawl_plan.PlannerSettings`):
+a front foothold stays within ``max_spread`` of the rearmost foot plus the hip spacing
+(front feet far ahead of lagging rear feet fold the front leg onto the nosing), and of the
+foothold alternatives on the treads the one nearest the nominal foothold whose thighs, calves
+and trunk clear the terrain by ``min_gap`` in the planned pose is taken.
+
+With ``predict`` (the default) every leg step is checked before it starts by a MuJoCo rollout
+of the expert itself from the privileged state (:mod:`~locodata.sim.experts.crawl_predict`):
+when the nominal step falls, aborts, rolls over 10° or makes no progress within
+``predict_steps`` leg steps, the cheapest of a few alternatives (other footholds, the trunk
+pitched up or raised) is taken instead. ``predict=False`` is the rule-only crawl (about 7×
+cheaper per call).
+
 Stance is kinematic (fixed world anchors by IK from the body reference) plus the ``-Jᵀf``
 feed-forward of least-squares foot forces for gravity and damping
 (:mod:`~locodata.sim.experts.crawl_stance`). The per-step work is one numba kernel
@@ -38,6 +51,7 @@ Example:
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
@@ -60,6 +74,7 @@ from locodata.sim.experts.crawl_plan import (
     StepPlan,
     swing_waypoints,
 )
+from locodata.sim.experts.crawl_predict import RolloutPredictor, candidate_plans
 from locodata.sim.experts.crawl_stance import GRAVITY
 from locodata.sim.experts.kinematics import LegKinematics
 from locodata.sim.model import CONTROL_DT
@@ -94,6 +109,13 @@ class CrawlParams(PlannerSettings):
         damping_v, damping_w: stance feed-forward damping rates.
         skip_infeasible: when the next leg's plan scores below ``feasible_score``, try the
             following legs of the order RL, FL, RR, FR (at most two skipped).
+        restep_after: after this many aborted swings of one leg in a row, step the least
+            loaded other foot instead (0: never).
+        predict: check each leg step by rollouts (:mod:`~locodata.sim.experts.crawl_predict`).
+        predict_steps: leg steps each rollout covers (the candidate step and the next).
+        predict_seconds: longest rollout.
+        predict_pitch: extra trunk pitch (deg) of the pitched-up alternatives.
+        predict_height: extra trunk height (leg lengths) of the raised alternatives.
     """
 
     zmp_fraction: float = 0.7
@@ -115,6 +137,12 @@ class CrawlParams(PlannerSettings):
     damping_w: float = 4.0
     skip_infeasible: bool = False
     feasible_score: float = 0.0
+    restep_after: int = 2
+    predict: bool = True
+    predict_steps: int = 2
+    predict_seconds: float = 5.0
+    predict_pitch: tuple[float, ...] = (6.0,)
+    predict_height: tuple[float, ...] = (0.06,)
 
 
 def _min_jerk(s: float) -> float:
@@ -166,6 +194,7 @@ class StairsExpert(Expert):
         self.q_default = np.asarray(robot.default_joint_pos, dtype=np.float64)
         self.inv_scale = 1.0 / float(robot.action_scale)
         settings = {f.name: getattr(p, f.name) for f in fields(PlannerSettings)}
+        settings["alternatives"] = p.alternatives or p.predict
         self.planner = CrawlPlanner(robot, self.terrain, PlannerSettings(**settings))
         self.plan: StepPlan | None = None
         self.speed_scale = math.sqrt(self.leg / 0.44)
@@ -181,7 +210,15 @@ class StairsExpert(Expert):
         self.in_swing = np.zeros(4, dtype=bool)
         self.swing_leg = CRAWL_ORDER[self.k]
         self.com_correction = np.zeros(2)
+        self.plans_made = 0
+        self.aborts = 0
+        self.abort_streak = 0
         self._initialized = False
+        old = getattr(self, "predictor", None)
+        if not p.predict:
+            self.predictor = None
+        elif old is None or old.key != (robot.id, self.terrain.name):
+            self.predictor = RolloutPredictor(robot, self.terrain, p)
 
     def _initialize(self, base: np.ndarray, rot: np.ndarray, feet: np.ndarray) -> None:
         self.anchor = feet.copy()
@@ -191,12 +228,19 @@ class StairsExpert(Expert):
         self.ref_pitch = math.asin(max(-1.0, min(1.0, rot[2, 0])))
         self.heading = 0.0 if self.terrain.goal_x is not None else self.yaw
         self._initialized = True
-        self._plan()
+        self._plan(predict=False)
 
     # -------------------------------------------------------------------------------- act
     def act(self, observation: dict[str, np.ndarray],
             privileged: dict[str, np.ndarray]) -> np.ndarray:
-        dt = CONTROL_DT
+        self._sense(observation, privileged)
+        self._advance(CONTROL_DT)
+        return self._command()
+
+    def _sense(self, observation: dict[str, np.ndarray],
+               privileged: dict[str, np.ndarray]) -> None:
+        """Read the state (and plan the first step on the first call)."""
+        self._last = (observation, privileged)
         q = np.asarray(observation["joint_pos"], dtype=np.float64).reshape(4, 3)
         rot = quat_to_matrix(privileged["base_quat"])
         base = np.asarray(privileged["base_pos"], dtype=np.float64)
@@ -205,6 +249,7 @@ class StairsExpert(Expert):
         feet = np.asarray(privileged["foot_pos"], dtype=np.float64).reshape(4, 3)
         force = np.asarray(privileged["foot_force"], dtype=np.float64)
         self._feet, self._force, self._base, self._rot, self._v = feet, force, base, rot, v_world
+        self._q, self._omega = q, omega
         if not self._initialized:
             self._q_des = q.copy()
         lg = self.legs
@@ -215,8 +260,11 @@ class StairsExpert(Expert):
         self._com_offset = rot @ self._offset
         if not self._initialized:
             self._initialize(base, rot, feet)
-        stance = ~self.in_swing
-        self._advance(dt)
+        self._stance = ~self.in_swing
+
+    def _command(self) -> np.ndarray:
+        """The action of this control step from the current phase and references."""
+        dt = CONTROL_DT
         self.t += dt
         if self.phase:
             (c0, _), (c1, _) = self.shift_from, self.shift_to
@@ -232,12 +280,22 @@ class StairsExpert(Expert):
                        else self._zero3)
         p = self.params
         lg = self.legs
-        K.crawl_action(q, rot, rot_ref, base, v_world, omega, feet, p_ref, self.ref_vel,
-                       self.anchor, self.in_swing, stance, swing_point, self._com, lg.hip,
-                       lg.lateral, lg.l1, lg.l2, lg.reach_min, lg.reach_max, self.kp,
-                       self.q_default, self.inv_scale, self.mass, self.inertia, p.damping_v,
-                       p.damping_w, 0.5, dt, self._action, self._q_des)
+        K.crawl_action(self._q, self._rot, rot_ref, self._base, self._v, self._omega,
+                       self._feet, p_ref, self.ref_vel, self.anchor, self.in_swing,
+                       self._stance, swing_point, self._com, lg.hip, lg.lateral, lg.l1, lg.l2,
+                       lg.reach_min, lg.reach_max, self.kp, self.q_default, self.inv_scale,
+                       self.mass, self.inertia, p.damping_v, p.damping_w, 0.5, dt,
+                       self._action, self._q_des)
         return self._action.copy()
+
+    def clone(self) -> StairsExpert:
+        """An independent copy of the expert mid-episode (for predictive rollouts)."""
+        other = copy.copy(self)
+        for key, value in self.__dict__.items():
+            if isinstance(value, np.ndarray):
+                setattr(other, key, value.copy())
+        other.predictor = None
+        return other
 
     # -------------------------------------------------------------------------- phases
     def _advance(self, dt: float) -> None:
@@ -252,6 +310,12 @@ class StairsExpert(Expert):
         if self.phase == LOAD and t - self.phase_t0 >= p.load_time:
             if not self.repeat:
                 self.k = (self.k + 1) % 4
+            elif p.restep_after and self.abort_streak >= p.restep_after:
+                # the same leg could not lift twice: re-place the least loaded other foot
+                others = [i for i in range(4) if i != self.swing_leg]
+                self.k = CRAWL_ORDER.index(min(others, key=lambda i: self._force[i]))
+                self.abort_streak = 0
+                self.repeat = False
             self._plan()
 
     def _settled(self) -> bool:
@@ -264,7 +328,7 @@ class StairsExpert(Expert):
         return margin >= p.settle_margin * p.inset and speed < p.settle_speed and loaded
 
     # ---------------------------------------------------------------------------- plan
-    def _plan(self) -> None:
+    def _plan(self, predict: bool = True) -> None:
         p_now, pitch_now = self._reference(self.t)
         offset = self._com_offset
         com_now = np.array([p_now[0] + offset[0] - self.com_correction[0],
@@ -272,6 +336,14 @@ class StairsExpert(Expert):
         across = np.array([-math.sin(self.heading), math.cos(self.heading)])
         centre_line = float(self.anchor[:, :2].mean(0) @ across)
         plan, leg = self._choose_leg(p_now, pitch_now, offset, centre_line)
+        if predict and self.predictor is not None:
+            options = candidate_plans(plan, self.planner.options, self.params, self.leg)
+            plan = self.predictor.choose(self, options, leg, com_now, pitch_now)
+        self.apply_plan(plan, leg, com_now, pitch_now)
+
+    def apply_plan(self, plan: StepPlan, leg: int, com_now: np.ndarray,
+                   pitch_now: float) -> None:
+        """Start the leg step ``plan`` of ``leg`` (its shift from ``com_now``)."""
         self.swing_leg = leg
         self.plan = plan
         self.foothold = plan.foothold
@@ -281,6 +353,7 @@ class StairsExpert(Expert):
         self._start_shift(target, plan.pitch, com_now, pitch_now, distance)
         self.retries = 0
         self.repeat = False
+        self.plans_made += 1
 
     def _choose_leg(self, p_now: np.ndarray, pitch_now: float, offset: np.ndarray,
                     centre_line: float) -> tuple[StepPlan, int]:
@@ -391,8 +464,12 @@ class StairsExpert(Expert):
         self.foothold = np.array([here[0], here[1], ground])
         self.repeat = True
         self.swing_leg = leg
+        self.aborts += 1
+        self.abort_streak += 1
 
     def _touchdown(self, t: float) -> None:
+        if not self.repeat:
+            self.abort_streak = 0
         self.in_swing[:] = False
         self.anchor[self.swing_leg] = self._feet[self.swing_leg]
 
