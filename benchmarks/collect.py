@@ -4,6 +4,7 @@ Run:
     python benchmarks/collect.py                       # go1 + b2, flat, 4 × 20 s episodes each
     python benchmarks/collect.py --robots go1 --episodes 2 --seconds 5
     python benchmarks/collect.py --workers 1,2         # also the multi-process scaling
+    python benchmarks/collect.py --robots go1 --episodes 1 --seconds 5 --stairs  # + stairs
 
 What is measured, in one run:
 
@@ -15,11 +16,17 @@ What is measured, in one run:
   collection recorded (trunk pose and velocity, joint positions and velocities, the applied
   targets as ctrl), so the physics does the same contacts; only the ``mj_step`` calls are timed.
 
+With ``--stairs [TERRAIN]`` (default ``stairs:0.17``) the same two measurements are repeated on
+that terrain with the stair expert, once as shipped (``predict``: each leg step checked by MuJoCo
+rollouts, whose physics is part of the expert's cost, not of the counted steps) and once with
+``predict=False`` (the rule-only crawl), over ``--stairs-seconds`` episodes (default 30 s).
+
 The machine is shared, so both are timed in CPU seconds of this process (``time.process_time``)
 as well as wall seconds; ``ratio`` (the headline) = collect CPU steps/s ÷ raw CPU steps/s. With
 ``--workers 1,2`` the extra runs report wall-clock steps/s of the whole multi-process run
 (CPU time of the workers is not visible from here). The last line is one JSON object with
-``sim_steps_per_s``, ``raw_steps_per_s`` and ``ratio``.
+``sim_steps_per_s``, ``raw_steps_per_s`` and ``ratio`` (flat), and with ``--stairs`` a
+``stairs`` object holding the same for ``predict`` and ``rule``.
 """
 
 from __future__ import annotations
@@ -74,15 +81,61 @@ def raw_replay(ds_path: Path) -> tuple[float, float, int]:
     return cpu, wall, steps
 
 
-def run_collect(out: Path, robots: str, episodes: int, seconds: float, workers: int):
+def run_collect(out: Path, robots: str, episodes: int, seconds: float, workers: int,
+                terrain: str = "flat", expert: str = "trot"):
     from locodata.sim.collect import collect
 
     if out.exists():
         shutil.rmtree(out)
     c0, w0 = time.process_time(), time.perf_counter()
-    summary = collect(out, robots, "flat", episodes=episodes, seconds=seconds, expert="trot",
+    summary = collect(out, robots, terrain, episodes=episodes, seconds=seconds, expert=expert,
                       workers=workers, seed=0, noise=0.2)
     return time.process_time() - c0, time.perf_counter() - w0, summary
+
+
+def measure(out: Path, robots: str, episodes: int, seconds: float, terrain: str = "flat",
+            expert: str = "trot") -> dict:
+    """One in-process collection and the raw ``mj_step`` replay of what it recorded."""
+    cpu, wall, summary = run_collect(out, robots, episodes, seconds, 1, terrain, expert)
+    steps = summary.sim_steps
+    raw_cpu, raw_wall, raw_steps = raw_replay(out)
+    assert raw_steps == steps, (raw_steps, steps)
+    result = {
+        "robots": robots, "terrain": terrain, "expert": expert, "episodes_per_robot": episodes,
+        "seconds": seconds, "physics_steps": steps, "episodes": summary.episodes,
+        "success": summary.successes, "falls": sum(c.falls for c in summary.cells.values()),
+        "collect_cpu_s": round(cpu, 3), "collect_wall_s": round(wall, 3),
+        "raw_cpu_s": round(raw_cpu, 3), "raw_wall_s": round(raw_wall, 3),
+        "sim_steps_per_s": round(steps / cpu, 1),
+        "raw_steps_per_s": round(raw_steps / raw_cpu, 1),
+        "sim_steps_per_s_wall": round(steps / wall, 1),
+        "raw_steps_per_s_wall": round(raw_steps / raw_wall, 1),
+        "us_per_control_step_cpu": round(1e6 * cpu * 4 / steps, 1),
+    }
+    result["ratio"] = round(result["sim_steps_per_s"] / result["raw_steps_per_s"], 3)
+    result["ratio_wall"] = round(result["sim_steps_per_s_wall"]
+                                 / result["raw_steps_per_s_wall"], 3)
+    return result
+
+
+def register_rule_only_stairs() -> str:
+    """Register the stair expert with ``predict=False`` under its own name (in-process)."""
+    from locodata.sim.experts import make_expert, register_expert
+
+    def factory(robot, terrain, **options):
+        return make_expert("stairs", robot, terrain, predict=False, **options)
+
+    register_expert("stairs-rule", factory, overwrite=True)
+    return "stairs-rule"
+
+
+def report(label: str, r: dict) -> None:
+    print(f"{label}: collect {r['sim_steps_per_s']:.0f} physics steps/s (CPU), "
+          f"{r['sim_steps_per_s_wall']:.0f} (wall) over {r['physics_steps']} steps; "
+          f"raw mj_step {r['raw_steps_per_s']:.0f} (CPU), {r['raw_steps_per_s_wall']:.0f} (wall);"
+          f" ratio {r['ratio']:.3f} (CPU), {r['ratio_wall']:.3f} (wall); "
+          f"{r['us_per_control_step_cpu']:.0f} us CPU per control step; "
+          f"{r['episodes']} episodes, {r['success']} success, {r['falls']} falls")
 
 
 def main() -> None:
@@ -91,31 +144,24 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=4, help="per robot")
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--workers", default="1", help="comma-separated worker counts")
+    parser.add_argument("--stairs", nargs="?", const="stairs:0.17", default=None,
+                        metavar="TERRAIN", help="also measure the stair expert, with and "
+                        "without its rollout check (default terrain stairs:0.17)")
+    parser.add_argument("--stairs-seconds", type=float, default=30.0,
+                        help="episode length of the stair runs")
     args = parser.parse_args()
     worker_counts = [int(w) for w in args.workers.split(",")]
 
     tmp = Path(tempfile.mkdtemp(prefix="locodata-bench-collect-"))
     try:
         # warm-up: compile the numba kernels and import everything before timing
-        run_collect(tmp / "warmup", args.robots.split(",")[0], 1, 0.5, 1)
-        cpu, wall, summary = run_collect(tmp / "w1", args.robots, args.episodes, args.seconds, 1)
-        steps = summary.sim_steps
-        raw_cpu, raw_wall, raw_steps = raw_replay(tmp / "w1")
-        assert raw_steps == steps, (raw_steps, steps)
-        result = {
-            "robots": args.robots, "episodes_per_robot": args.episodes, "seconds": args.seconds,
-            "physics_steps": steps, "episodes": summary.episodes,
-            "success": summary.successes,
-            "collect_cpu_s": round(cpu, 3), "collect_wall_s": round(wall, 3),
-            "raw_cpu_s": round(raw_cpu, 3), "raw_wall_s": round(raw_wall, 3),
-            "sim_steps_per_s": round(steps / cpu, 1),
-            "raw_steps_per_s": round(raw_steps / raw_cpu, 1),
-            "sim_steps_per_s_wall": round(steps / wall, 1),
-            "raw_steps_per_s_wall": round(raw_steps / raw_wall, 1),
-        }
-        result["ratio"] = round(result["sim_steps_per_s"] / result["raw_steps_per_s"], 3)
-        result["ratio_wall"] = round(result["sim_steps_per_s_wall"]
-                                     / result["raw_steps_per_s_wall"], 3)
+        first = args.robots.split(",")[0]
+        run_collect(tmp / "warmup", first, 1, 0.5, 1)
+        if args.stairs:
+            rule = register_rule_only_stairs()
+            for expert in ("stairs", rule):
+                run_collect(tmp / "warmup", first, 1, 2.0, 1, args.stairs, expert)
+        result = measure(tmp / "w1", args.robots, args.episodes, args.seconds)
         scaling = {}
         for k in worker_counts:
             if k == 1:
@@ -126,12 +172,21 @@ def main() -> None:
             scaling[str(k)] = round(summary_k.sim_steps / wall_k, 1)
         result["wall_steps_per_s_by_workers"] = scaling
         result["machine"] = f"{platform.machine()} {platform.processor() or ''}".strip()
-        print(f"collect: {result['sim_steps_per_s']:.0f} physics steps/s (CPU), "
-              f"{result['sim_steps_per_s_wall']:.0f} (wall) over {steps} steps")
-        print(f"raw mj_step replay: {result['raw_steps_per_s']:.0f} steps/s (CPU), "
-              f"{result['raw_steps_per_s_wall']:.0f} (wall)")
-        print(f"ratio collect/raw: {result['ratio']:.2f} (CPU), {result['ratio_wall']:.2f} (wall)"
-              f"; wall steps/s by workers: {scaling}")
+        report("flat, trot", result)
+        print(f"wall steps/s by workers: {scaling}")
+        if args.stairs:
+            stairs = {
+                "terrain": args.stairs, "seconds": args.stairs_seconds,
+                "predict": measure(tmp / "stairs", args.robots, args.episodes,
+                                   args.stairs_seconds, args.stairs, "stairs"),
+                "rule": measure(tmp / "stairs-rule", args.robots, args.episodes,
+                                args.stairs_seconds, args.stairs, rule),
+            }
+            stairs["predict_cost_x"] = round(stairs["predict"]["us_per_control_step_cpu"]
+                                             / stairs["rule"]["us_per_control_step_cpu"], 2)
+            report(f"{args.stairs}, stairs (predict)", stairs["predict"])
+            report(f"{args.stairs}, stairs (predict=False)", stairs["rule"])
+            result["stairs"] = stairs
         print(json.dumps(result))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -7,7 +7,10 @@ action``, and the observation is a dict of the format's raw signals (``joint_pos
 (e.g. groq57) can be built from it. Privileged signals (the dataset's optional privileged
 features plus ``foot_force``, ``com_pos``, and ``frame``: everything in one float32 vector) are
 in ``info["privileged"]``; ``info["action_applied"]`` is the action actually applied (the given
-one plus DART noise when ``action_noise > 0``).
+one plus DART noise when ``action_noise > 0``). :meth:`LocoEnv.snapshot` / :meth:`LocoEnv.restore`
+save and rewind the whole state (physics and episode bookkeeping) bit-exactly;
+:meth:`LocoEnv.reset_to_state` starts the episode's bookkeeping afresh from a given physical state
+(e.g. one reconstructed from privileged signals, for model-predictive rollouts).
 
 Example:
     >>> from locodata.sim import LocoEnv
@@ -20,6 +23,7 @@ Example:
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -55,6 +59,31 @@ ACTION_BOUND = 20.0
 MAX_TILT_DEG = 60.0
 MIN_HEIGHT_FRACTION = 0.4
 SPEED_WARMUP_S = 1.0
+
+
+@dataclass(frozen=True)
+class EnvSnapshot:
+    """A :class:`LocoEnv`'s full state, taken by :meth:`LocoEnv.snapshot`.
+
+    ``physics`` is MuJoCo's whole integration state (``mj_getState`` with
+    ``mjSTATE_INTEGRATION``: time, qpos, qvel, ctrl, applied forces, solver warm start...); the
+    other fields are the env's episode bookkeeping. Arrays are private copies.
+    """
+
+    robot_id: str
+    terrain: str
+    physics: np.ndarray
+    steps: int
+    aux: np.ndarray
+    last_frame: np.ndarray
+    success: bool
+    termination: str | None
+    command: np.ndarray
+    episode_seed: int
+    perturbation: dict[str, Any]
+    pushes: tuple[tuple[int, int, np.ndarray], ...]
+    noise: np.ndarray
+    noise_rng_state: dict[str, Any]
 
 
 @dataclass(frozen=True)
@@ -322,6 +351,101 @@ class LocoEnv(gym.Env):
         target = float(self.command[0])
         err = abs(float(self.mean_velocity[0]) - target)
         return err <= max(0.1, self.speed_tolerance * abs(target))
+
+    # ------------------------------------------------------------------------------ state
+    def snapshot(self) -> EnvSnapshot:
+        """The env's full state, so that :meth:`restore` continues exactly from here.
+
+        Example:
+            >>> env = LocoEnv("go1", "flat", episode_seconds=2.0)
+            >>> _ = env.reset(seed=0)
+            >>> snap = env.snapshot()
+            >>> first = env.step(np.zeros(12))[0]["joint_pos"]
+            >>> env.restore(snap)
+            >>> bool(np.array_equal(env.step(np.zeros(12))[0]["joint_pos"], first))
+            True
+        """
+        if self.episode_seed is None:
+            raise LocoDataError("LocoEnv.snapshot called before reset")
+        mj = self._mj
+        physics = np.empty(mj.mj_stateSize(self.model, mj.mjtState.mjSTATE_INTEGRATION))
+        mj.mj_getState(self.model, self.data, physics, mj.mjtState.mjSTATE_INTEGRATION)
+        return EnvSnapshot(
+            robot_id=self.robot.id, terrain=self.terrain.name, physics=physics,
+            steps=self._steps, aux=self._aux.copy(), last_frame=self.last_frame.copy(),
+            success=self.success, termination=self.termination, command=self.command.copy(),
+            episode_seed=self.episode_seed, perturbation=copy.deepcopy(self.perturbation),
+            pushes=tuple((s, n, f.copy()) for s, n, f in self._pushes),
+            noise=self._noise.copy(),
+            noise_rng_state=copy.deepcopy(self._noise_rng.bit_generator.state))
+
+    def restore(self, snapshot: EnvSnapshot) -> None:
+        """Return to a :meth:`snapshot` of this env (or of one with the same robot and terrain):
+        the following steps reproduce, bit for bit, the ones that followed the snapshot.
+
+        ``data``'s derived quantities (positions, contacts, sensors) are recomputed for the
+        restored state by ``mj_forward``.
+        """
+        mj = self._mj
+        size = mj.mj_stateSize(self.model, mj.mjtState.mjSTATE_INTEGRATION)
+        if (snapshot.robot_id, snapshot.terrain) != (self.robot.id, self.terrain.name) \
+                or snapshot.physics.shape != (size,):
+            raise LocoDataError(
+                f"LocoEnv.restore: snapshot of {snapshot.robot_id} on {snapshot.terrain} does "
+                f"not fit this env ({self.robot.id} on {self.terrain.name})")
+        mj.mj_setState(self.model, self.data, snapshot.physics, mj.mjtState.mjSTATE_INTEGRATION)
+        mj.mj_forward(self.model, self.data)
+        self._steps = snapshot.steps
+        self._aux[:] = snapshot.aux
+        self.last_frame = snapshot.last_frame.copy()
+        self.success = snapshot.success
+        self.termination = snapshot.termination
+        self.command = snapshot.command.copy()
+        self.episode_seed = snapshot.episode_seed
+        self.perturbation = copy.deepcopy(snapshot.perturbation)
+        self._pushes = [(s, n, f.copy()) for s, n, f in snapshot.pushes]
+        self._noise = snapshot.noise.copy()
+        self._noise_rng = np.random.default_rng()
+        self._noise_rng.bit_generator.state = copy.deepcopy(snapshot.noise_rng_state)
+
+    def reset_to_state(self, qpos: np.ndarray, qvel: np.ndarray):
+        """Put the model in the physical state (qpos, qvel) and restart the episode there.
+
+        The solver warm start and applied forces are cleared, the step counter, velocity
+        means and reward start from zero and ``success`` / ``termination`` are cleared; the
+        episode's seed, command, noise sequence and push schedule are kept (and replay from
+        step 0). Unlike :meth:`restore`, this needs only a physical state, e.g. one rebuilt
+        from an observation and the privileged signals. Returns (obs, info) like :meth:`reset`.
+
+        Example:
+            >>> env = LocoEnv("go1", "flat", episode_seconds=2.0)
+            >>> _ = env.reset(seed=0)
+            >>> qpos, qvel = env.data.qpos.copy(), np.zeros(env.model.nv)
+            >>> qpos[2] += 0.05
+            >>> obs, info = env.reset_to_state(qpos, qvel)
+        """
+        if self.episode_seed is None:
+            raise LocoDataError("LocoEnv.reset_to_state called before reset")
+        m, d = self.model, self.data
+        qpos = np.asarray(qpos, dtype=np.float64)
+        qvel = np.asarray(qvel, dtype=np.float64)
+        if qpos.shape != (m.nq,) or qvel.shape != (m.nv,):
+            raise LocoDataError(f"LocoEnv.reset_to_state: need qpos ({m.nq},) and qvel "
+                                f"({m.nv},), got {qpos.shape} and {qvel.shape}")
+        if not (np.all(np.isfinite(qpos)) and np.all(np.isfinite(qvel))):
+            raise LocoDataError("LocoEnv.reset_to_state: qpos/qvel have non-finite values")
+        d.qpos[:] = qpos
+        d.qvel[:] = qvel
+        d.qacc_warmstart[:] = 0.0
+        d.xfrc_applied[:] = 0.0
+        self._mj.mj_forward(m, d)
+        self._steps = 0
+        self._aux[:] = 0.0
+        self.success = False
+        self.termination = None
+        obs, priv = self._observe()
+        return obs, {"privileged": priv, "seed": self.episode_seed,
+                     "perturbation": self.perturbation}
 
     # ---------------------------------------------------------------------------- render
     def render(self):

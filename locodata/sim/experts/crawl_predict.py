@@ -91,25 +91,20 @@ class RolloutPredictor:
     # ------------------------------------------------------------------------------ state
     def _set_state(self, observation: dict[str, np.ndarray],
                    privileged: dict[str, np.ndarray]) -> None:
+        """Restart the private env from the state the signals describe (trunk pose and
+        velocity from the privileged signals, joints from the observation)."""
         env, info = self.env, self.env.info
-        d = env.data
+        qpos, qvel = env.data.qpos.copy(), env.data.qvel.copy()
         quat = np.asarray(privileged["base_quat"], dtype=np.float64)
-        d.qpos[info.root_qpos : info.root_qpos + 3] = privileged["base_pos"]
-        d.qpos[info.root_qpos + 3 : info.root_qpos + 7] = quat / np.linalg.norm(quat)
-        d.qpos[info.qpos_adr] = observation["joint_pos"]
+        qpos[info.root_qpos : info.root_qpos + 3] = privileged["base_pos"]
+        qpos[info.root_qpos + 3 : info.root_qpos + 7] = quat / np.linalg.norm(quat)
+        qpos[info.qpos_adr] = observation["joint_pos"]
         rot = np.empty(9)
-        self._mj.mju_quat2Mat(rot, d.qpos[info.root_qpos + 3 : info.root_qpos + 7])
-        d.qvel[info.root_dof : info.root_dof + 3] = (rot.reshape(3, 3)
-                                                     @ privileged["base_lin_vel"])
-        d.qvel[info.root_dof + 3 : info.root_dof + 6] = observation["base_ang_vel"]
-        d.qvel[info.dof_adr] = observation["joint_vel"]
-        d.qacc_warmstart[:] = 0.0
-        d.xfrc_applied[:] = 0.0
-        self._mj.mj_forward(env.model, d)
-        env._steps = 0
-        env._aux[:] = 0.0
-        env.success = False
-        env.termination = None
+        self._mj.mju_quat2Mat(rot, qpos[info.root_qpos + 3 : info.root_qpos + 7])
+        qvel[info.root_dof : info.root_dof + 3] = rot.reshape(3, 3) @ privileged["base_lin_vel"]
+        qvel[info.root_dof + 3 : info.root_dof + 6] = observation["base_ang_vel"]
+        qvel[info.dof_adr] = observation["joint_vel"]
+        env.reset_to_state(qpos, qvel)
 
     # ---------------------------------------------------------------------------- rollout
     def rollout(self, expert: StairsExpert, plan: StepPlan, leg: int, com_now: np.ndarray,
