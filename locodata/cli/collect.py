@@ -29,8 +29,10 @@ def collect(
     workers: Annotated[int, typer.Option(help="worker processes")] = 1,
     seed: Annotated[int, typer.Option(help="run seed")] = 0,
     resume: Annotated[bool, typer.Option("--resume", help="complete an interrupted run")] = False,
-    noise: Annotated[float, typer.Option(
-        help="DART noise std on the applied action (0 = off)")] = 0.2,
+    noise: Annotated[float | None, typer.Option(
+        help="DART noise std on the applied action, for every task (0 = off); default: each"
+             " expert's own (trot 0.2, stairs 0.05, policy files 0.2)",
+        show_default="expert default")] = None,
     pushes: Annotated[bool, typer.Option("--pushes", help="random trunk pushes")] = False,
     successful_only: Annotated[bool, typer.Option(
         "--successful-only", help="store only successful episodes")] = False,

@@ -67,10 +67,17 @@ def _done_tasks(out: Path, config: CollectConfig) -> int:
     if stored is None:
         raise CollectError(f"{out}: not a dataset written by locodata collect; cannot resume")
     wanted = config.fingerprint()
-    diff = [k for k in wanted if stored.get(k) != wanted[k]]
+    # runs stored before per-expert noise defaults have no noise_by_terrain: their one
+    # explicit noise applied to every task, so matching "noise" matches it
+    diff = [k for k in wanted if stored.get(k) != wanted[k]
+            and not (k == "noise_by_terrain" and k not in stored)]
     if diff:
+        hint = ""
+        if "noise" in diff and stored.get("noise") is not None:
+            hint = f" (the stored run used --noise {stored['noise']:g})"
         raise CollectError(
-            f"{out}: --resume with different parameters ({', '.join(diff)}) than the stored run"
+            f"{out}: --resume with different parameters ({', '.join(diff)}) than the stored"
+            f" run{hint}"
         )
     tasks = [json.loads(e).get("task", -1) for e in ds.episodes["extra"].to_pylist()]
     return max(tasks, default=-1) + 1
@@ -91,7 +98,7 @@ def collect(
     workers: int = 1,
     seed: int = 0,
     resume: bool = False,
-    noise: float = DEFAULT_NOISE,
+    noise: float | None = None,
     pushes: bool = False,
     successful_only: bool = False,
     command_vx: float | str | Sequence[float] = 1.0,
@@ -113,7 +120,10 @@ def collect(
         seed: run seed.
         resume: continue an interrupted run with the same parameters.
         noise: DART noise std on the applied action (the clean label is stored as
-            ``action``, the applied one as ``action_applied``); 0 disables it.
+            ``action``, the applied one as ``action_applied``) for every task; 0 disables it.
+            ``None``: the ``default_noise`` of the expert each task runs (``auto`` resolves
+            per terrain: trot 0.2, stairs 0.05; policy files 0.2). The sigma used is in each
+            episode's ``perturbation["action_noise_std"]``.
         pushes: random trunk pushes (recorded in each episode's ``perturbation``).
         successful_only: write only successful episodes (failures are counted, not stored).
         command_vx: forward command, one speed or ``LO:HI`` drawn per episode.

@@ -18,10 +18,12 @@ import numpy as np
 
 from locodata.errors import LocoDataError
 from locodata.models import RobotSpec
+from locodata.sim.experts.base import DEFAULT_DART_NOISE
 from locodata.sim.terrains import check_feasible, make_terrain
 from locodata.terrain import TerrainSpec, parse_terrains
 
-DEFAULT_NOISE = 0.2
+#: The DART noise std of an expert that declares none (``Expert.default_noise``).
+DEFAULT_NOISE = DEFAULT_DART_NOISE
 
 
 class CollectError(LocoDataError):
@@ -30,7 +32,11 @@ class CollectError(LocoDataError):
 
 @dataclass(frozen=True)
 class CollectConfig:
-    """Everything that determines a collection run's data (stored in the manifest)."""
+    """Everything that determines a collection run's data (stored in the manifest).
+
+    ``noise`` is what was asked for (``None``: each expert's ``default_noise``);
+    ``terrain_noise`` the DART sigma actually used on each of ``terrains`` (same order).
+    """
 
     robots: tuple[RobotSpec, ...]
     terrains: tuple[str, ...]
@@ -38,10 +44,19 @@ class CollectConfig:
     seconds: float
     expert: str = "auto"
     seed: int = 0
-    noise: float = DEFAULT_NOISE
+    noise: float | None = None
     pushes: bool = False
     successful_only: bool = False
     command_vx: tuple[float, float] = (1.0, 1.0)
+    terrain_noise: tuple[float, ...] = ()
+
+    def noise_for(self, terrain: str) -> float:
+        """The DART noise std of the episodes on ``terrain`` (one of ``terrains``)."""
+        if self.noise is not None:
+            return self.noise
+        if not self.terrain_noise:
+            return DEFAULT_NOISE
+        return self.terrain_noise[self.terrains.index(terrain)]
 
     def fingerprint(self) -> dict[str, Any]:
         """The JSON-serialisable parameters a resumed run must match."""
@@ -53,6 +68,7 @@ class CollectConfig:
             "expert": self.expert,
             "seed": self.seed,
             "noise": self.noise,
+            "noise_by_terrain": {t: self.noise_for(t) for t in self.terrains},
             "pushes": self.pushes,
             "successful_only": self.successful_only,
             "command_vx": list(self.command_vx),
@@ -115,12 +131,15 @@ def make_config(
     seconds: float,
     expert: str = "auto",
     seed: int = 0,
-    noise: float = DEFAULT_NOISE,
+    noise: float | None = None,
     pushes: bool = False,
     successful_only: bool = False,
     command_vx: float | str | Sequence[float] = 1.0,
 ) -> CollectConfig:
     """Validate the arguments (robots, terrains, feasibility, experts, models) up front.
+
+    ``noise=None`` resolves per terrain to the ``default_noise`` of the expert that runs there
+    (``auto``: the one it picks for the terrain); a number applies to every task.
 
     Raises:
         LocoDataError: one line naming what is wrong; nothing has been written.
@@ -144,18 +163,26 @@ def make_config(
         raise CollectError(f"episodes must be at least 1, got {episodes}")
     if not seconds > 0:
         raise CollectError(f"seconds must be positive, got {seconds}")
-    if not noise >= 0:
+    if noise is not None and not noise >= 0:
         raise CollectError(f"noise must be >= 0, got {noise}")
     names = [str(t) for t in dict.fromkeys(str(t) for t in terrain_specs)]
+    defaults: dict[str, set[float]] = {name: set() for name in names}
     for robot in specs:
         build_model(robot, "flat")
         for name in names:
             terrain = make_terrain(name)
             check_feasible(terrain, robot)
-            make_expert(expert, robot, terrain)
+            defaults[name].add(float(make_expert(expert, robot, terrain).default_noise))
+    for name, values in defaults.items():
+        if noise is None and len(values) > 1:
+            raise CollectError(f"expert '{expert}' on terrain '{name}' declares different default"
+                               f" noise for different robots ({sorted(values)}): pass --noise")
     return CollectConfig(
         robots=tuple(specs), terrains=tuple(names), episodes=int(episodes),
-        seconds=float(seconds), expert=expert, seed=int(seed), noise=float(noise),
+        seconds=float(seconds), expert=expert, seed=int(seed),
+        noise=None if noise is None else float(noise),
         pushes=bool(pushes), successful_only=bool(successful_only),
         command_vx=_parse_command(command_vx),
+        terrain_noise=tuple(float(noise) if noise is not None else defaults[name].pop()
+                            for name in names),
     )

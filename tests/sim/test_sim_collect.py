@@ -50,7 +50,8 @@ def test_collect_writes_a_valid_dataset_with_privileged_columns(reference):
     assert all(r["expert"] == "trot" and r["length"] == 50 for r in rows)
     noise = eps[0]["action_applied"] - eps[0]["action"]
     assert 0.15 < noise.std() < 0.25
-    assert ds.manifest.extra["collect"]["noise"] == 0.2
+    assert ds.manifest.extra["collect"]["noise"] is None  # the trot's default: 0.2
+    assert ds.manifest.extra["collect"]["noise_by_terrain"] == {"flat": 0.2}
 
 
 def test_same_seed_same_arrays_for_any_worker_count(reference, tmp_path):

@@ -26,6 +26,10 @@ from locodata.errors import LocoDataError
 from locodata.models import RobotSpec
 from locodata.sim.terrains import Terrain
 
+#: DART noise std (on the applied action) for an expert that declares none of its own: the
+#: reference pipeline's value (also used by policy-file experts).
+DEFAULT_DART_NOISE = 0.2
+
 
 class ExpertError(LocoDataError):
     """An unknown expert, an expert unavailable for a terrain, or a bad policy file."""
@@ -34,11 +38,14 @@ class ExpertError(LocoDataError):
 class Expert(ABC):
     """Maps (observation, privileged) to an action at 50 Hz.
 
-    Subclasses set ``name`` (stored in the episodes table's ``expert`` column) and may
+    Subclasses set ``name`` (stored in the episodes table's ``expert`` column), may set
+    ``default_noise`` (the DART noise std ``locodata collect`` uses with this expert unless
+    ``--noise`` is given: how much exploration noise the expert still recovers from) and may
     override :meth:`describe` to record their parameters in the dataset's provenance.
     """
 
     name: str = "expert"
+    default_noise: float = DEFAULT_DART_NOISE
 
     @abstractmethod
     def reset(self, robot: RobotSpec, terrain: Terrain, seed: int | None = None) -> None:

@@ -165,6 +165,8 @@ class StairsExpert(Expert):
     """
 
     name = "stairs"
+    # success over 4 robots x 13/17 cm stairs: sigma 0.05 13/16, 0.1 4/16, 0.2 0/4
+    default_noise = 0.05
 
     def __init__(self, robot: RobotSpec, terrain: Terrain | str | None = None,
                  **params: Any) -> None:

@@ -68,6 +68,7 @@ class TrotExpert(Expert):
     """
 
     name = "trot"
+    default_noise = 0.2  # the reference pipeline's DART sigma
 
     def __init__(self, robot: RobotSpec, terrain: Terrain | str | None = None, *,
                  period_scale: float = 0.30, swing_height: float = 0.16,

@@ -1,0 +1,119 @@
+"""`locodata collect` DART noise: each expert's default per terrain, explicit override, resume."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import locodata
+from locodata.cli import main
+from locodata.sim.collect import collect, make_config
+from locodata.sim.collect_config import CollectConfig
+
+MIXED = dict(robots="go1", terrains="flat,stairs:0.13", episodes=1, seconds=0.5)
+
+
+def rows_and_episodes(path):
+    ds = locodata.open(path)
+    return ds, ds.episodes.to_pylist(), [ds.episode(i) for i in range(ds.num_episodes)]
+
+
+@pytest.fixture(scope="module")
+def mixed(tmp_path_factory):
+    out = tmp_path_factory.mktemp("noise") / "mixed"
+    collect(out, **MIXED, seed=5)
+    return out
+
+
+def test_default_noise_is_each_terrains_expert_default(mixed):
+    ds, rows, eps = rows_and_episodes(mixed)
+    assert [(r["terrain"], r["expert"]) for r in rows] == [("flat", "trot"),
+                                                           ("stairs:0.13", "stairs")]
+    sigmas = [json.loads(r["perturbation"])["action_noise_std"] for r in rows]
+    assert sigmas == [0.2, 0.05]
+    measured = [float(np.std(e["action_applied"] - e["action"])) for e in eps]
+    assert 0.15 < measured[0] < 0.25 and 0.035 < measured[1] < 0.065
+    stored = ds.manifest.extra["collect"]
+    assert stored["noise"] is None
+    assert stored["noise_by_terrain"] == {"flat": 0.2, "stairs:0.13": 0.05}
+
+
+def test_explicit_noise_applies_to_every_task(tmp_path):
+    out = tmp_path / "explicit"
+    assert main(["collect", "--robots", "go1", "--terrains", "flat,stairs:0.13",
+                 "--episodes", "1", "--seconds", "0.5", "--noise", "0.1", "--out", str(out),
+                 "--json"]) == 0
+    ds, rows, eps = rows_and_episodes(out)
+    assert [json.loads(r["perturbation"])["action_noise_std"] for r in rows] == [0.1, 0.1]
+    assert all(0.07 < np.std(e["action_applied"] - e["action"]) < 0.13 for e in eps)
+    assert ds.manifest.extra["collect"]["noise_by_terrain"] == {"flat": 0.1,
+                                                                "stairs:0.13": 0.1}
+
+
+def test_config_resolves_forced_and_policy_experts(tmp_path):
+    import torch
+
+    assert make_config("go1", "stairs:0.13", episodes=1, seconds=1.0,
+                       expert="stairs").terrain_noise == (0.05,)
+    assert make_config("go1", "flat,slope:10", episodes=1, seconds=1.0,
+                       expert="stairs").terrain_noise == (0.05, 0.05)
+    path = tmp_path / "zero.pt"
+    torch.jit.script(torch.nn.Linear(48, 12)).save(str(path))
+    config = make_config("go1", "stairs:0.13", episodes=1, seconds=1.0,
+                         expert=f"torchscript:{path}")
+    assert config.terrain_noise == (0.2,) and config.noise_for("stairs:0.13") == 0.2
+    with pytest.raises(locodata.LocoDataError, match="noise must be >= 0"):
+        make_config("go1", "flat", episodes=1, seconds=1.0, noise=-0.1)
+
+
+def test_resume_resolves_the_same_way_and_matches_an_uninterrupted_run(mixed, tmp_path):
+    partial = tmp_path / "partial"
+
+    def stop_after_one(summary, result):
+        if summary.episodes == 1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        collect(partial, **MIXED, seed=5, progress=stop_after_one)
+    assert locodata.open(partial).num_episodes == 1
+    with pytest.raises(locodata.LocoDataError, match=r"different parameters \(noise,"):
+        collect(partial, **MIXED, seed=5, resume=True, noise=0.05)
+    summary = collect(partial, **MIXED, seed=5, resume=True)
+    assert summary.skipped == 1 and summary.episodes == 1
+    _, rows_a, eps_a = rows_and_episodes(mixed)
+    _, rows_b, eps_b = rows_and_episodes(partial)
+    assert [r["perturbation"] for r in rows_a] == [r["perturbation"] for r in rows_b]
+    for ea, eb in zip(eps_a, eps_b, strict=True):
+        for k in ea:
+            assert np.array_equal(ea[k], eb[k]), k
+
+
+def test_a_run_stored_before_noise_defaults_resumes_with_its_explicit_noise(tmp_path,
+                                                                            monkeypatch):
+    """Old manifests store one numeric noise and no noise_by_terrain."""
+    new_fingerprint = CollectConfig.fingerprint
+
+    def old_fingerprint(self):
+        params = new_fingerprint(self)
+        del params["noise_by_terrain"]
+        return params
+
+    out = tmp_path / "old"
+    args = dict(robots="go1", terrains="flat", episodes=2, seconds=0.5, seed=1)
+
+    def stop_after_one(summary, result):
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as patch:
+        patch.setattr(CollectConfig, "fingerprint", old_fingerprint)
+        with pytest.raises(KeyboardInterrupt):
+            collect(out, **args, noise=0.2, progress=stop_after_one)
+    assert "noise_by_terrain" not in locodata.open(out).manifest.extra["collect"]
+    with pytest.raises(locodata.LocoDataError, match=r"stored run used --noise 0.2"):
+        collect(out, **args, resume=True)
+    summary = collect(out, **args, resume=True, noise=0.2)
+    assert summary.skipped == 1 and summary.episodes == 1
+    rows = locodata.open(out).episodes.to_pylist()
+    assert [json.loads(r["perturbation"])["action_noise_std"] for r in rows] == [0.2, 0.2]
