@@ -35,8 +35,9 @@ class FeatureSpec(_Model):
     """One column of the frame table.
 
     Example:
-        >>> FeatureSpec(dtype="float32", shape=[12], unit="rad", kind="observation")
-        FeatureSpec(dtype='float32', shape=[12], unit='rad', description='', kind='observation', names=None)
+        >>> spec = FeatureSpec(dtype="float32", shape=[12], unit="rad", kind="observation")
+        >>> spec.shape, spec.unit, spec.width
+        ([12], 'rad', 12)
     """
 
     dtype: Literal["float32", "float64", "int64", "int32", "bool"]
