@@ -124,17 +124,16 @@ def test_cli_collect_prints_a_summary(tmp_path, capsys):
     assert 0.4 <= ep["command"][0, 0] <= 0.6
 
 
-def test_kill_loses_at_most_in_flight_episodes_and_resume_completes(reference, tmp_path):
+def _kill_after_first_episode(argv: list[str], target, poll_s: float = 0.05) -> bool:
+    """Run ``locodata <argv>`` in a subprocess and SIGKILL it once one episode is committed.
+
+    Returns whether it was still running (and so was killed)."""
     import os
     import signal
     import subprocess
     import sys
     import time
 
-    out, _ = reference
-    target = tmp_path / "killed"
-    argv = ["collect", "--robots", "go1,b2", "--terrains", "flat", "--episodes", "2",
-            "--seconds", "1", "--pushes", "--seed", "3", "--out", str(target), "--workers", "2"]
     code = f"import sys; from locodata.cli import main; sys.exit(main({argv!r}))"
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
@@ -143,11 +142,20 @@ def test_kill_loses_at_most_in_flight_episodes_and_resume_completes(reference, t
         manifest = target / "locodata.json"
         if manifest.exists() and json.loads(manifest.read_text())["counts"]["episodes"] >= 1:
             break
-        time.sleep(0.05)
+        time.sleep(poll_s)
     killed = proc.poll() is None
     if killed:
         os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
+    return killed
+
+
+def test_kill_loses_at_most_in_flight_episodes_and_resume_completes(reference, tmp_path):
+    out, _ = reference
+    target = tmp_path / "killed"
+    argv = ["collect", "--robots", "go1,b2", "--terrains", "flat", "--episodes", "2",
+            "--seconds", "1", "--pushes", "--seed", "3", "--out", str(target), "--workers", "2"]
+    _kill_after_first_episode(argv, target)
     partial = locodata.open(target)
     assert 1 <= partial.num_episodes <= 4
     assert main(argv + ["--resume"]) == 0
@@ -183,28 +191,13 @@ def test_killed_collector_releases_the_run_lock_at_once(tmp_path):
     immediate ``--resume`` is refused as if another collector were running."""
     import fcntl
     import os
-    import signal
-    import subprocess
-    import sys
-    import time
 
     from locodata.sim.collect import RUN_LOCK_NAME
 
     target = tmp_path / "killed"
     argv = ["collect", "--robots", "go1", "--terrains", "flat", "--episodes", "6",
             "--seconds", "2", "--seed", "5", "--out", str(target), "--workers", "2"]
-    code = f"import sys; from locodata.cli import main; sys.exit(main({argv!r}))"
-    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    deadline = time.time() + 120
-    while time.time() < deadline and proc.poll() is None:
-        manifest = target / "locodata.json"
-        if manifest.exists() and json.loads(manifest.read_text())["counts"]["episodes"] >= 1:
-            break
-        time.sleep(0.02)
-    assert proc.poll() is None, "the collector finished before it could be killed"
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
+    assert _kill_after_first_episode(argv, target, poll_s=0.02), "finished before the kill"
     fd = os.open(target / RUN_LOCK_NAME, os.O_RDWR)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # raises if a worker still holds it
