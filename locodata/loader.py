@@ -28,11 +28,11 @@ Example:
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
+from locodata.batch import Batch, merge_copies, put_scaled, zero_padding
 from locodata.errors import SelectionError
 from locodata.layouts import ROBOT_ENCODING, Layout, get_layout
 from locodata.stats import layout_normalization
@@ -45,39 +45,6 @@ Mode = Literal["episodes", "windows", "chunks"]
 #: Bytes of one gathered block of batch rows (sized to stay in cache).
 _GATHER_BLOCK_BYTES = 1 << 21
 _FILL_CHUNK_ROWS = 1 << 16
-
-
-@dataclass
-class Batch:
-    """One padded batch. Padding entries have ``mask == False`` and zero obs/action."""
-
-    obs: np.ndarray  # [B, T, D] float32
-    action: np.ndarray  # [B, T, A] float32
-    mask: np.ndarray  # [B, T] bool
-    is_first: np.ndarray  # [B, T] bool: frame 0 of an episode (reset recurrent state here)
-    frame_index: np.ndarray  # [B, T] int64 (-1 on padding)
-    lengths: np.ndarray  # [B] valid steps per row
-    episode_index: np.ndarray  # [B] episode of the row's first valid step (-1 if none)
-    robot_ids: np.ndarray  # [B] object: robot of the row's first valid step ("" if none)
-    robot_index: np.ndarray  # [B, T] int64 index into loader.robot_list (-1 on padding)
-
-    @property
-    def num_frames(self) -> int:
-        return int(self.mask.sum())
-
-    def to_torch(self, device: Any = None) -> dict[str, Any]:
-        """The arrays as torch tensors (imports torch lazily; ``robot_ids`` stays a list)."""
-        from locodata.errors import require
-
-        torch = require("torch", "bc")
-        out: dict[str, Any] = {}
-        for f in fields(self):
-            v = getattr(self, f.name)
-            out[f.name] = v.tolist() if v.dtype == object else torch.from_numpy(v).to(device)
-        return out
-
-    def as_dict(self) -> dict[str, np.ndarray]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
 class Loader:
@@ -252,7 +219,7 @@ class Loader:
             else:
                 planned.append((lag, oc, tc, w, None, None))
         self._label_col = label_col
-        self._copies = _merge_copies(planned)
+        self._copies = merge_copies(planned)
         self._lags = sorted({lag for lag, *_ in copies if lag > 0})
 
     def gather(self, flat_idx: np.ndarray, frame: np.ndarray, robot_rows: np.ndarray
@@ -296,12 +263,12 @@ class Loader:
             lagged = {lag: np.take(self.table, heads[lag][rows], axis=0) for lag in self._lags}
             for (lag, oc, tc, w, *_), nrm in zip(self._copies, norm, strict=True):
                 if lag == 0:
-                    _put(out[..., oc : oc + w], got[..., tc : tc + w], nrm)
+                    put_scaled(out[..., oc : oc + w], got[..., tc : tc + w], nrm)
                     continue
                 h = lagged[lag].shape[1]
-                _put(out[:, :h, oc : oc + w], lagged[lag][..., tc : tc + w], nrm)
+                put_scaled(out[:, :h, oc : oc + w], lagged[lag][..., tc : tc + w], nrm)
                 if consecutive and T > lag:
-                    _put(out[:, lag:, oc : oc + w], got[:, : T - lag, tc : tc + w], nrm)
+                    put_scaled(out[:, lag:, oc : oc + w], got[:, : T - lag, tc : tc + w], nrm)
             act[rows] = got[..., lab : lab + A]
         if consecutive and self._lags:  # episode starts inside a row: lags read "before start"
             before = self.table[self._before_start]
@@ -312,7 +279,7 @@ class Loader:
                         value = before[tc : tc + w]
                         obs[b, t + lag, oc : oc + w] = value if nrm is None else (
                             value * nrm[0] + nrm[1])
-        _zero_padding(obs, act, valid)
+        zero_padding(obs, act, valid)
         if self._enc.shape[1]:
             w = self._enc.shape[1]
             obs[..., self._enc_col : self._enc_col + w] = self._enc[robot_rows]
@@ -487,45 +454,3 @@ class Loader:
         lanes = self.lanes(self._order(0))
         longest = max(int(self.lengths[lane].sum()) for lane in lanes)
         return -(-longest // self.window)
-
-
-def _merge_copies(copies: list[tuple]) -> list[tuple]:
-    """Merge copies ``(lag, obs column, table column, width, scale, shift)`` of one lag that
-    continue each other in both the observation and the table (and are both plain, or both
-    normalised from the same block) into one."""
-    merged: list[list] = []
-    for lag, oc, tc, w, scale, shift in copies:
-        last = merged[-1] if merged else None
-        if (last and last[0] == lag and last[1] + last[3] == oc and last[2] + last[3] == tc
-                and (scale is None) == (last[4] is None)):
-            last[3] += w
-            if scale is not None:
-                last[4] = np.concatenate([last[4], scale])
-                last[5] = np.concatenate([last[5], shift])
-        else:
-            merged.append([lag, oc, tc, w, scale, shift])
-    return [tuple(m) for m in merged]
-
-
-def _put(dst: np.ndarray, src: np.ndarray,
-         norm: tuple[np.ndarray, np.ndarray] | None) -> None:
-    """``dst = src`` or, normalising, ``dst = src * scale (+ shift where it is non-zero)``."""
-    if norm is None:
-        dst[...] = src
-        return
-    np.multiply(src, norm[0], out=dst)
-    if norm[1].any():
-        dst += norm[1]
-
-
-def _zero_padding(obs: np.ndarray, act: np.ndarray, valid: np.ndarray) -> None:
-    """Zero every padding position (a cheap tail per row when padding only ends rows)."""
-    lengths = valid.sum(axis=1)
-    T = valid.shape[1]
-    if T < 2 or bool((valid[:, :-1] >= valid[:, 1:]).all()):
-        for b in np.nonzero(lengths < T)[0].tolist():
-            obs[b, lengths[b] :] = 0.0
-            act[b, lengths[b] :] = 0.0
-    else:
-        obs[~valid] = 0.0
-        act[~valid] = 0.0
