@@ -5,9 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import os
-import signal
 import sys
-import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -18,6 +16,7 @@ import numpy as np
 from locodata.features import PRIVILEGED_FEATURE_NAMES
 from locodata.sim.collect_config import CollectConfig, EpisodeTask
 from locodata.sim.kernels import FRAME_SLICES, FRAME_WIDTH
+from locodata.sim.workers import prepare_worker, worker_pool
 
 OBS_FEATURES = ("joint_pos", "joint_vel", "projected_gravity", "base_ang_vel", "command")
 
@@ -111,26 +110,9 @@ class EpisodeRunner:
 _WORKER: EpisodeRunner | None = None
 
 
-def _watch_parent(parent: int) -> None:
-    while True:
-        time.sleep(1.0)
-        if os.getppid() != parent:
-            os._exit(1)
-
-
 def _worker_init(config: CollectConfig, parent: int, close_fds: tuple[int, ...] = ()) -> None:
     global _WORKER
-    # A forked worker shares the parent's flock-ed descriptors (the run lock): keeping them
-    # would hold the lock after the parent is killed until the worker notices and exits.
-    for fd in close_fds:
-        with contextlib.suppress(OSError):
-            os.close(fd)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    # A forked worker inherits the parent's SIGTERM handler (raise KeyboardInterrupt), which
-    # runs only in the main thread: delivered to the watcher thread while the main thread waits
-    # on the task queue, it would never run and Pool.terminate() would wait forever.
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
+    prepare_worker(parent, close_fds)
     _WORKER = EpisodeRunner(config)
 
 
@@ -139,23 +121,14 @@ def _worker_run(task: EpisodeTask) -> EpisodeResult:
     return _WORKER.run(task)
 
 
-@contextlib.contextmanager
 def local_results(config: CollectConfig, tasks: list[EpisodeTask], workers: int,
-                  close_in_workers: tuple[int, ...] = ()) -> Iterator[Iterator[EpisodeResult]]:
-    if workers <= 1 or len(tasks) <= 1:
-        runner = EpisodeRunner(config)
-        yield (runner.run(t) for t in tasks)
-        return
-    import multiprocessing as mp
-
+                  close_in_workers: tuple[int, ...] = ()
+                  ) -> contextlib.AbstractContextManager[Iterator[EpisodeResult]]:
+    """Episode results in task order, here or in ``workers`` processes."""
     # fork on Linux (no re-import of __main__, works from notebooks and stdin); spawn elsewhere.
-    ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
-    pool = ctx.Pool(min(workers, len(tasks)), initializer=_worker_init,
-                    initargs=(config, os.getpid(),
-                              close_in_workers if ctx.get_start_method() == "fork" else ()))
-    try:
-        yield pool.imap(_worker_run, tasks, chunksize=1)
-        pool.close()
-    finally:
-        pool.terminate()
-        pool.join()
+    method = "fork" if sys.platform.startswith("linux") else "spawn"
+    return worker_pool(
+        tasks, workers=workers, run=_worker_run, local=lambda: EpisodeRunner(config).run,
+        initializer=_worker_init,
+        initargs=(config, os.getpid(), close_in_workers if method == "fork" else ()),
+        start_method=method)

@@ -14,9 +14,6 @@ saw, from which the mean attention weights per head are computed afterwards.
 from __future__ import annotations
 
 import math
-import os
-import signal
-import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -25,6 +22,7 @@ import numpy as np
 
 from locodata.models import RobotSpec
 from locodata.sim.eval_results import EpisodeRecord, Trace
+from locodata.sim.workers import prepare_worker
 
 EXPERT = "expert"
 
@@ -274,18 +272,10 @@ def _signal(obs: dict[str, np.ndarray], priv: dict[str, np.ndarray], name: str) 
 _WORKER: JobRunner | None = None
 
 
-def _watch_parent(parent: int) -> None:
-    while True:
-        time.sleep(1.0)
-        if os.getppid() != parent:
-            os._exit(1)
-
-
 def worker_init(config: RolloutConfig, parent: int) -> None:
     """Pool initializer: ignore Ctrl-C (the parent handles it), die with the parent."""
     global _WORKER
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
+    prepare_worker(parent)
     try:
         import torch
 

@@ -46,6 +46,7 @@ from locodata.sim.eval_rollout import (
     worker_init,
     worker_run,
 )
+from locodata.sim.workers import worker_pool
 from locodata.terrain import TerrainSpec, parse_terrains
 
 PAPER_TERRAINS = ("stairs:0.13,stairs:0.17,stairs:0.21,stairs:0.25,stairs:0.29,"
@@ -267,24 +268,11 @@ def plan_jobs(robots: Sequence[RobotSpec], cells: list[CellResult], episodes: in
     return jobs
 
 
-@contextlib.contextmanager
 def _job_results(config: RolloutConfig, jobs: list[Job],
-                 workers: int) -> Iterator[Iterator[JobResult]]:
-    if workers <= 1 or len(jobs) <= 1:
-        runner = JobRunner(config)
-        yield (runner.run(j) for j in jobs)
-        return
-    import multiprocessing as mp
-
-    ctx = mp.get_context("spawn")
-    pool = ctx.Pool(min(workers, len(jobs)), initializer=worker_init,
-                    initargs=(config, os.getpid()))
-    try:
-        yield pool.imap_unordered(worker_run, jobs, chunksize=1)
-        pool.close()
-    finally:
-        pool.terminate()
-        pool.join()
+                 workers: int) -> contextlib.AbstractContextManager[Iterator[JobResult]]:
+    return worker_pool(jobs, workers=workers, run=worker_run,
+                       local=lambda: JobRunner(config).run, initializer=worker_init,
+                       initargs=(config, os.getpid()), ordered=False)
 
 
 # ------------------------------------------------------------------------------ evaluate
