@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from locodata.sim.experts.leg_ik_kernel import foot_to_joints
 from locodata.sim.kernels import njit
 
 GRAVITY = 9.81
@@ -63,22 +64,8 @@ def leg_inverse(feet, hip, lateral, l1, l2, reach_min, reach_max, out):
         px = feet[leg, 0] - hip[leg, 0]
         py = feet[leg, 1] - hip[leg, 1]
         pz = feet[leg, 2] - hip[leg, 2]
-        d = lateral[leg]
-        r2 = py * py + pz * pz
-        zp = -math.sqrt(max(r2 - d * d, reach_min * reach_min))
-        q0 = math.atan2(pz, py) - math.atan2(zp, d)
-        q0 = (q0 + math.pi) % (2.0 * math.pi) - math.pi
-        dist = math.sqrt(px * px + zp * zp)
-        scale = min(max(dist, reach_min), reach_max) / max(dist, 1e-9)
-        x = px * scale
-        zp = zp * scale
-        cos_knee = (x * x + zp * zp - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
-        q2 = -math.acos(min(max(cos_knee, -1.0), 1.0))
-        a = l1 + l2 * math.cos(q2)
-        b = l2 * math.sin(q2)
-        out[leg, 0] = q0
-        out[leg, 1] = math.atan2(-x, -zp) - math.atan2(b, a)
-        out[leg, 2] = q2
+        out[leg, 0], out[leg, 1], out[leg, 2] = foot_to_joints(
+            px, py, pz, lateral[leg], l1, l2, reach_min, reach_max)
 
 
 @njit

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from locodata.sim.experts.leg_ik_kernel import foot_to_joints
 from locodata.sim.kernels import (
     O_ANG_VEL,
     O_BASE_POS,
@@ -57,25 +58,9 @@ def leg_ik(p: np.ndarray, hip: np.ndarray, lateral: np.ndarray, leg: int, foot: 
 
     Same convention and clamps as :meth:`LegKinematics.inverse`.
     """
-    l1 = p[P_L1]
-    l2 = p[P_L2]
-    px = foot[0] - hip[leg, 0]
-    py = foot[1] - hip[leg, 1]
-    pz = foot[2] - hip[leg, 2]
-    d = lateral[leg]
-    r2 = py * py + pz * pz
-    zp = -math.sqrt(max(r2 - d * d, p[P_REACH_MIN] ** 2))
-    q0 = math.atan2(pz, py) - math.atan2(zp, d)
-    q0 = (q0 + math.pi) % (2.0 * math.pi) - math.pi
-    dist = math.sqrt(px * px + zp * zp)
-    scale = min(max(dist, p[P_REACH_MIN]), p[P_REACH_MAX]) / max(dist, 1e-9)
-    x = px * scale
-    zp = zp * scale
-    cos_knee = (x * x + zp * zp - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
-    q2 = -math.acos(min(max(cos_knee, -1.0), 1.0))
-    a = l1 + l2 * math.cos(q2)
-    b = l2 * math.sin(q2)
-    q1 = math.atan2(-x, -zp) - math.atan2(b, a)
+    q0, q1, q2 = foot_to_joints(foot[0] - hip[leg, 0], foot[1] - hip[leg, 1],
+                                foot[2] - hip[leg, 2], lateral[leg], p[P_L1], p[P_L2],
+                                p[P_REACH_MIN], p[P_REACH_MAX])
     q_out[3 * leg] = q0
     q_out[3 * leg + 1] = q1
     q_out[3 * leg + 2] = q2
