@@ -146,9 +146,15 @@ def _fps_of(previous: Manifest | None, meta: Mapping[str, Any]) -> float:
 
 
 def write_manifest(root: Path, manifest: Manifest) -> bytes:
-    """Write ``locodata.json`` atomically (the last file of every commit)."""
-    obj = manifest.model_dump(mode="json", exclude_none=False)
-    return atomic_write_json(root / MANIFEST_NAME, obj)
+    """Write ``locodata.json`` atomically (the last file of every commit).
+
+    pydantic's own serialiser writes the indented JSON (about 10x faster than ``json.dumps``
+    with ``indent``, which falls back to the pure-Python encoder; the manifest is rewritten on
+    every commit).
+    """
+    data = (manifest.model_dump_json(indent=2, exclude_none=False) + "\n").encode()
+    atomic_write_bytes(root / MANIFEST_NAME, data)
+    return data
 
 
 def repair(root: Path) -> Manifest:
