@@ -163,21 +163,11 @@ def test_kill_loses_at_most_in_flight_episodes_and_resume_completes(reference, t
     assert_same(arrays(out)[1], arrays(target)[1])
 
 
-def test_mjcf_without_the_expected_joints_writes_nothing(tmp_path):
+def test_mjcf_without_the_expected_joints_writes_nothing(tmp_path, user_mjcf):
     from locodata import robots
     from locodata.models import ModelSource
-    from locodata.sim.model import build_spec
 
-    spec, _, _, _ = build_spec("go1", "flat")
-    for act in list(spec.actuators):
-        spec.delete(act)
-    for sensor in list(spec.sensors):
-        spec.delete(sensor)
-    for site in list(spec.sites):
-        spec.delete(site)
-    spec.joint("RR_knee").name = "rear_right_knee"
-    path = tmp_path / "robot.xml"
-    path.write_text(spec.to_xml())
+    path = user_mjcf({"RR_knee": "rear_right_knee"}, keep_floor=True)
     robot = robots.get("go1").model_copy(update={
         "id": "mjcf-go1", "model": ModelSource(kind="mjcf", path=str(path))})
     out = tmp_path / "out"

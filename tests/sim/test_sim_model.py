@@ -13,7 +13,6 @@ from locodata.sim.model import (
     LEG_MASS_FRACTION,
     TRUNK_MASS_FRACTION,
     build_model,
-    build_spec,
     standing_qpos,
 )
 
@@ -66,27 +65,10 @@ def test_random_morphologies_stand():
         assert data.qpos[info.root_qpos + 2] > 0.8 * spec.nominal_height
 
 
-def _user_mjcf(tmp_path, rename: dict[str, str]) -> str:
-    spec, _, _, _ = build_spec("go1", "flat")
-    for act in list(spec.actuators):
-        spec.delete(act)
-    for sensor in list(spec.sensors):
-        spec.delete(sensor)
-    for site in list(spec.sites):
-        spec.delete(site)
-    for geom in [g for g in spec.geoms if g.name == "floor"]:
-        spec.delete(geom)
-    for old, new in rename.items():
-        spec.joint(old).name = new
-    path = tmp_path / "user_go1.xml"
-    path.write_text(spec.to_xml())
-    return str(path)
-
-
-def test_user_mjcf_with_joint_map(tmp_path):
+def test_user_mjcf_with_joint_map(user_mjcf):
     names = robots.get("go1").joint_names
     rename = {n: f"my_{n.lower()}_joint" for n in names}
-    path = _user_mjcf(tmp_path, rename)
+    path = user_mjcf(rename)
     spec = robots.get("go1").model_copy(update={
         "id": "user-go1", "model": ModelSource(kind="mjcf", path=path, joint_map=rename)})
     model, info = build_model(spec, "stairs:0.1")
@@ -95,8 +77,8 @@ def test_user_mjcf_with_joint_map(tmp_path):
     assert data.qpos[info.root_qpos + 2] > 0.9 * spec.nominal_height
 
 
-def test_user_mjcf_missing_joint_is_one_clear_error(tmp_path):
-    path = _user_mjcf(tmp_path, {"FL_knee": "something_else"})
+def test_user_mjcf_missing_joint_is_one_clear_error(user_mjcf):
+    path = user_mjcf({"FL_knee": "something_else"})
     spec = robots.get("go1").model_copy(update={
         "id": "user-bad", "model": ModelSource(kind="mjcf", path=path)})
     with pytest.raises(RobotError, match=r"lacks joint\(s\) \['FL_knee'\]"):
