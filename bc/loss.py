@@ -7,6 +7,8 @@ For residual ``r = â - a`` in dimension ``j``::
 with ``δ = 0.5`` fixed and ``log σ`` learned. The batch loss is the masked mean of ``l`` over the
 valid (step, dimension) entries. A joint whose residuals stay large gets a larger σ and so less
 weight; the ``+ log σ`` term keeps σ from growing without bound.
+At its optimum σ_j equals the mean of ``δ² · log(1 + (r / δ)²)``, about the mean squared
+residual when ``|r| ≪ δ``: σ is a squared scale (σ = 0.01 means an RMS residual near 0.1).
 
 Example:
     >>> import torch

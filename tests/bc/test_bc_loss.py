@@ -43,3 +43,20 @@ def test_sigma_grows_on_the_noisy_joint():
         opt.step()
     quiet, noisy = loss.sigma.tolist()
     assert noisy > 3 * quiet
+
+
+def test_learned_sigma_is_the_mean_squared_residual_for_small_residuals():
+    """The documented reading of σ (docs/bc.md): σ ≈ mean r² (a squared scale) when |r| ≪ δ."""
+    torch.manual_seed(0)
+    rms = torch.tensor([0.05, 0.1, 0.2])
+    r = torch.randn(20000, 3) * rms
+    loss = AdaptiveLoss(3)
+    opt = torch.optim.Adam(loss.parameters(), lr=0.05)
+    for _ in range(600):
+        opt.zero_grad()
+        loss(r, torch.zeros_like(r)).backward()
+        opt.step()
+    optimum = (0.25 * torch.log1p((r / 0.5) ** 2)).mean(0)  # δ² log(1 + (r/δ)²), δ = 0.5
+    assert torch.allclose(loss.sigma, optimum, rtol=0.05)
+    assert torch.allclose(loss.sigma[:2], (r[:, :2] ** 2).mean(0), rtol=0.1)
+    assert (loss.sigma < 0.5 * rms).all()  # far below the RMS itself
