@@ -234,7 +234,7 @@ def main() -> None:
         tmp = Path(tmp)
         ds = make_synthetic_dataset(tmp / "ds", robots=["go1", "aliengo", "stoch3", "b2"],
                                     terrains=["flat", "stairs:0.13", "stairs:0.17"],
-                                    episodes_per_group=3 if q else 12,
+                                    episodes_per_group=3 if q else max(12, -(-batch // 12)),
                                     length=(60, 200) if q else (100, 500), seed=0)
         print(f"dataset: {ds.num_episodes} episodes, {ds.num_frames} frames "
               f"(lengths {int(ds.lengths.min())}-{int(ds.lengths.max())})", flush=True)
