@@ -11,8 +11,8 @@ name          shape               meaning
 ``steps``     ``[N, 1]`` int64    steps since the episode start, capped at W (valid slots)
 ============  ==================  ==============================================================
 
-An all-zero state is the episode start. The input ``obs`` is the *raw* layout vector: the
-normalisation is folded into the encoder's first layer.
+An all-zero state is the episode start. The input ``obs`` is the *raw* layout vector: the step
+subtracts the dataset mean and the division by the std is folded into the encoder's first layer.
 
 The step is arranged for few, cheap operations at batch 1 (a CPU control loop pays per op):
 
@@ -112,10 +112,13 @@ class PolicyStep(nn.Module):
         self.obs_std = torch.as_tensor(obs_std, dtype=torch.float32).clone()
         E, G, W = c.emb_dim, c.gru_hidden, c.window
         lin, norm = model.encoder[0], model.encoder[2]
-        with torch.no_grad():  # (o - mean) / std then W: one affine map
-            w = lin.weight / self.obs_std
-            self.register_buffer("w_enc", w.T.contiguous())
-            self.register_buffer("b_enc", lin.bias - w @ self.obs_mean)
+        with torch.no_grad():  # (o - mean) · (W / std): 1/std folded into W, the mean kept
+            # subtracting the mean first keeps a near-constant feature (std at the 1e-6 floor,
+            # e.g. a single commanded speed) exact; folding it into the bias as well would
+            # cancel two ~1e5-sized terms in float32 (errors ~1e-3 in the action)
+            self.register_buffer("obs_shift", self.obs_mean.clone())
+            self.register_buffer("w_enc", (lin.weight / self.obs_std).T.contiguous())
+            self.register_buffer("b_enc", lin.bias.detach().clone())
             self.register_buffer("ln_w", norm.weight.detach().clone())
             self.register_buffer("ln_b", norm.bias.detach().clone())
             self.ln_eps = norm.eps
@@ -152,8 +155,8 @@ class PolicyStep(nn.Module):
         n = len(self.head_w)
         self.head_w = [getattr(self, f"head_w{i}") for i in range(n)]
         self.head_b = [getattr(self, f"head_b{i}") for i in range(n)]
-        self._const = (self.w_enc, self.b_enc, self.ln_w, self.ln_b, self.w_gru, self.b_gru,
-                       self.mask_table, self.next_steps)
+        self._const = (self.obs_shift, self.w_enc, self.b_enc, self.ln_w, self.ln_b, self.w_gru,
+                       self.b_gru, self.mask_table, self.next_steps)
         self._obs_const = self.obs_attention.constants()
         self._gru_const = self.gru_attention.constants()
 
@@ -171,8 +174,9 @@ class PolicyStep(nn.Module):
     def forward(self, obs: Tensor, obs_hist: Tensor, gru_hist: Tensor, steps: Tensor
                 ) -> tuple[Tensor, ...]:
         G, E = self.gru_hidden, self.emb_dim
-        w_enc, b_enc, ln_w, ln_b, w_gru, b_gru, mask_table, next_steps = self._const
-        e = F.layer_norm(F.elu(torch.addmm(b_enc, obs, w_enc)), (E,), ln_w, ln_b, self.ln_eps)
+        shift, w_enc, b_enc, ln_w, ln_b, w_gru, b_gru, mask_table, next_steps = self._const
+        e = F.layer_norm(F.elu(torch.addmm(b_enc, obs - shift, w_enc)), (E,), ln_w, ln_b,
+                         self.ln_eps)
         mask = mask_table[steps]  # [N, 1, W]
         steps = next_steps[steps]
         h = gru_hist[:, -1]

@@ -122,3 +122,28 @@ def test_robot_layouts_need_the_robot():
     widths = layout.widths({**REQUIRED_FEATURES, **OPTIONAL_FEATURES})
     with pytest.raises(LocoDataError, match="needs the robot"):
         ObservationBuilder(layout, widths)
+
+
+def test_step_is_exact_for_a_constant_feature():
+    """A feature that never varies in the data (one commanded speed: std at the 1e-6 floor) must
+    not cost the deployed step its precision: folding the mean into the encoder's bias as well
+    cancels two ~1e5-sized float32 terms (action errors ~1e-3 on trained weights)."""
+    from locodata.bc import GroqLoco, GroqLocoConfig
+    from locodata.bc.step import PolicyStep
+
+    torch.manual_seed(0)
+    model = GroqLoco(GroqLocoConfig(window=8)).eval()
+    with torch.no_grad():  # trained-like encoder weights (larger than the default init)
+        model.encoder[0].weight.mul_(4.0)
+    mean, std = torch.randn(57), torch.rand(57) + 0.5
+    mean[54], std[54] = 0.1, 1e-6  # command vx: always 0.1 m/s in the data
+    raw = mean + std * torch.randn(40, 57)
+    raw[:, 54] = 0.1
+    with torch.no_grad():
+        want = model(((raw - mean) / std)[None])[0]
+        step = PolicyStep(model, mean, std).eval()
+        state, got = step.initial_state(1), []
+        for v in raw:
+            action, *state = step(v[None], *state)
+            got.append(action[0])
+    torch.testing.assert_close(torch.stack(got), want, atol=1e-5, rtol=0)
