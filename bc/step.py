@@ -44,7 +44,12 @@ from locodata.bc.model import GroqLoco, SingleQueryAttention
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from locodata.stats import STD_FLOOR
+
 STATE_NAMES = ("obs_hist", "gru_hist", "steps")
+#: an input whose dataset std is at most this never varied in the data (the stats floor it at
+#: STD_FLOOR): training only ever saw it normalised to 0, so the step ignores it
+CONSTANT_STD = 1.5 * STD_FLOOR
 # an additive score that makes exp() underflow to exactly 0 (masked entries)
 MASKED = -1e30
 
@@ -117,7 +122,11 @@ class PolicyStep(nn.Module):
             # e.g. a single commanded speed) exact; folding it into the bias as well would
             # cancel two ~1e5-sized terms in float32 (errors ~1e-3 in the action)
             self.register_buffer("obs_shift", self.obs_mean.clone())
-            self.register_buffer("w_enc", (lin.weight / self.obs_std).T.contiguous())
+            w_enc = (lin.weight / self.obs_std).T.contiguous()
+            # a constant input (one commanded speed) reached training only as exactly 0; any
+            # other value would enter as ~1e6 x its offset, so its weights are dropped
+            w_enc[self.obs_std <= CONSTANT_STD] = 0.0
+            self.register_buffer("w_enc", w_enc)
             self.register_buffer("b_enc", lin.bias.detach().clone())
             self.register_buffer("ln_w", norm.weight.detach().clone())
             self.register_buffer("ln_b", norm.bias.detach().clone())

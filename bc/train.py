@@ -32,6 +32,7 @@ from locodata.bc.epoch import EpochBatch, train_on_batch
 from locodata.bc.evaluate import action_mse, mean_action_mse
 from locodata.bc.loss import AdaptiveLoss
 from locodata.bc.model import ChunkState, GroqLoco, GroqLocoConfig
+from locodata.bc.step import CONSTANT_STD
 
 from locodata.errors import LocoDataError, SelectionError
 
@@ -133,6 +134,9 @@ class TrainReport:
     val_action_mse: float | None = None
     val_baseline_mse: float | None = None
     resumed_from: int = 0
+    #: observation columns that never vary in the training data (std at the floor): the policy
+    #: cannot respond to them, and the deployed step ignores them (see locodata.bc.step)
+    constant_inputs: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -365,6 +369,8 @@ class Trainer:
             loss_first=float(self.loss_first if self.loss_first is not None else float("nan")),
             loss_last=float(loss_last), sigma=self.loss_fn.sigma.tolist(),
             action_names=self.action_names, resumed_from=self.resumed_from,
+            constant_inputs=[n for n, sd in zip(self.obs_names, self.obs_std, strict=True)
+                             if sd <= CONSTANT_STD],
         )
         if self.val_ds is not None:
             model = self.model if self.device.type == "cpu" else copy.deepcopy(self.model).cpu()

@@ -67,6 +67,9 @@ def _report_table(rep: dict[str, Any]) -> Table:
         rows.append(("held-out action MSE", f"{rep['val_action_mse']:.5f}"))
         rows.append(("mean-action baseline MSE", f"{rep['val_baseline_mse']:.5f} ({ratio:.1f}×)"))
     rows.append(("σ per joint", _sigma_line(rep["action_names"], rep["sigma"])))
+    if rep.get("constant_inputs"):
+        rows.append(("constant in the data (ignored by the policy)",
+                     ", ".join(rep["constant_inputs"])))
     for k, v in rows:
         table.add_row(k, v)
     return table

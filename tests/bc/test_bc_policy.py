@@ -147,3 +147,30 @@ def test_step_is_exact_for_a_constant_feature():
             action, *state = step(v[None], *state)
             got.append(action[0])
     torch.testing.assert_close(torch.stack(got), want, atol=1e-5, rtol=0)
+
+
+def test_step_ignores_an_input_that_never_varied_in_the_data():
+    """A policy trained at one commanded speed never saw the command as anything but 0 after
+    normalisation; commanding another speed must not feed it (0.5 - 0.1) / 1e-6 = 4e5."""
+    from locodata.bc import GroqLoco, GroqLocoConfig
+    from locodata.bc.step import PolicyStep
+
+    torch.manual_seed(1)
+    model = GroqLoco(GroqLocoConfig(window=8)).eval()
+    mean, std = torch.randn(57), torch.rand(57) + 0.5
+    mean[54], std[54] = 0.1, 1e-6
+    raw = mean + std * torch.randn(10, 57)
+    raw[:, 54] = 0.1
+    other = raw.clone()
+    other[:, 54] = 0.5
+    with torch.no_grad():
+        step = PolicyStep(model, mean, std).eval()
+        outs = []
+        for seq in (raw, other):
+            state, acts = step.initial_state(1), []
+            for v in seq:
+                action, *state = step(v[None], *state)
+                acts.append(action[0])
+            outs.append(torch.stack(acts))
+    torch.testing.assert_close(outs[1], outs[0], atol=0, rtol=0)
+    assert outs[0].abs().max() < 20
