@@ -9,7 +9,7 @@ get weight 0, so each row sums to one over the valid ages.
 
 Example:
     >>> model, cfg, mean, std = load_model("runs/a")                     # doctest: +SKIP
-    >>> w = attention_weights(model, (raw_obs - mean) / std)              # doctest: +SKIP
+    >>> w = attention_weights(model, normalize_observation(raw_obs, mean, std))  # doctest: +SKIP
     >>> w["obs"].shape, w["gru"].shape      # [T, heads, W] each          # doctest: +SKIP
 """
 
@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from locodata.bc.model import GroqLoco
 from locodata.bc.reference import ReferenceRunner
+from locodata.bc.step import normalize_observation
 from torch import Tensor
 
 BLOCKS = ("obs", "gru")
@@ -73,7 +74,7 @@ def run_attention_weights(run: str | os.PathLike, raw_obs: np.ndarray) -> dict[s
     if x.ndim not in (2, 3) or x.shape[-1] != mean.shape[0]:
         raise LocoDataError(f"{run}: observations of shape {x.shape} do not fit the model"
                             f" (last dimension {mean.shape[0]})")
-    return attention_weights(model, (x - mean.numpy()) / std.numpy())
+    return attention_weights(model, normalize_observation(x, mean.numpy(), std.numpy()))
 
 
 __all__ = ["BLOCKS", "attention_weights", "run_attention_weights"]

@@ -256,9 +256,10 @@ class JobRunner:
     def _mean_attention(self, vectors: np.ndarray) -> dict[str, np.ndarray]:
         """Mean weight per head and age over the steps that see a full window (or all)."""
         from locodata.bc.attention import attention_weights
+        from locodata.bc.step import normalize_observation
 
         model, mean, std = self._attention_model()
-        w = attention_weights(model, (vectors - mean) / std)
+        w = attention_weights(model, normalize_observation(vectors, mean, std))
         window = model.config.window
         start = window - 1 if len(vectors) >= window else 0
         return {block: w[block][start:].mean(0).astype(np.float32) for block in ("obs", "gru")}
