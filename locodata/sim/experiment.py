@@ -47,7 +47,7 @@ class Scale:
     stair_heights: tuple[float, ...] = (0.13, 0.17)
     noise: float = 0.2
     stair_noise: float | None = None  # None: ``noise``; the crawl may not tolerate 0.2
-    flat_command_vx: float = 1.0
+    flat_command_vx: float | str = 1.0  # or "LO:HI", drawn per episode
     # the built-in stair crawl ignores the command (≈0.05 m/s); recording a crawl-like command
     # lets the student tell the two behaviours apart from the command alone
     stair_command_vx: float = 0.1
@@ -61,7 +61,10 @@ class Scale:
 #: ``demo``: minutes on a laptop; ``small``: about two hours on a 2-core CPU for settings 1-5;
 #: ``paper``: the paper's batch and model on enough data for a GPU box.
 SCALES: dict[str, Scale] = {
-    "demo": Scale("demo", flat_episodes=6, flat_seconds=20.0, stair_episodes=4,
+    # a speed range, so the policy learns to follow the command (one speed leaves it constant in
+    # the data: the policy ignores it)
+    "demo": Scale("demo", flat_episodes=6, flat_seconds=20.0, flat_command_vx="0.8:1.2",
+                  stair_episodes=4,
                   stair_seconds=90.0, train_steps=100, train_batch=64, warmup=10,
                   model={"emb_dim": 32, "gru_hidden": 32, "mlp_hidden": 128}, window=50,
                   stair_heights=(0.13,), stair_noise=0.05,
@@ -143,6 +146,10 @@ def needed_cells(settings: list[SettingLike]) -> dict[str, list[str]]:
     return {"flat": sorted(flat), "stair": sorted(stair)}
 
 
+def _vx_text(vx: float | str) -> str:
+    return vx if isinstance(vx, str) else f"{vx:g}"
+
+
 def collect_pools(root: Path, cells: dict[str, list[str]], scale: Scale, *, workers: int,
                   seed: int, reporter: Reporter) -> list[Path]:
     """Collect (or complete) the flat pool and the stair pool under ``root``."""
@@ -160,7 +167,7 @@ def collect_pools(root: Path, cells: dict[str, list[str]], scale: Scale, *, work
         path = root / f"pool-{name}"
         resume = (path / "locodata.json").exists()
         reporter.stage(f"collect {name}", f"{','.join(robots)} on {terrains}, {episodes}"
-                       f" episode(s) each, ≤{seconds:g} s, command {vx:g} m/s, DART noise"
+                       f" episode(s) each, ≤{seconds:g} s, command {_vx_text(vx)} m/s, DART noise"
                        f" σ={noise:g}"
                        + (" (resuming)" if resume else ""),
                        total=len(robots) * len(terrains.split(",")) * episodes)
