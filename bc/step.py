@@ -45,12 +45,9 @@ from locodata.bc.model import GroqLoco, SingleQueryAttention
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from locodata.stats import STD_FLOOR
+from locodata.stats import CONSTANT_STD
 
 STATE_NAMES = ("obs_hist", "gru_hist", "steps")
-#: an input whose dataset std is at most this never varied in the data (the stats floor it at
-#: STD_FLOOR): training only ever saw it normalised to 0, so the step ignores it
-CONSTANT_STD = 1.5 * STD_FLOOR
 # an additive score that makes exp() underflow to exactly 0 (masked entries)
 MASKED = -1e30
 

@@ -32,9 +32,9 @@ from locodata.bc.epoch import EpochBatch, train_on_batch
 from locodata.bc.evaluate import action_mse, mean_action_mse
 from locodata.bc.loss import AdaptiveLoss
 from locodata.bc.model import ChunkState, GroqLoco, GroqLocoConfig
-from locodata.bc.step import CONSTANT_STD
 
 from locodata.errors import LocoDataError, SelectionError
+from locodata.stats import CONSTANT_STD
 
 # changing these on --resume would make the run something else
 FIXED_ON_RESUME = ("data", "batch", "window", "tbptt", "warmup", "lr", "seed", "layout",

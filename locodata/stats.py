@@ -22,6 +22,10 @@ if TYPE_CHECKING:
 
 QUANTILE_SAMPLE = 50_000
 STD_FLOOR = 1e-6
+#: a feature whose std is at most this never varied in the data (its std was floored): it is
+#: normalised to exactly 0 whatever its value (training saw only 0 there, so any other value
+#: would reach a policy as ~1e6 x its offset)
+CONSTANT_STD = 1.5 * STD_FLOOR
 
 
 class _Acc:

@@ -427,3 +427,17 @@ def test_gather_of_arbitrary_frames(tagged, normalize):
         np.testing.assert_allclose(obs, ref, rtol=1e-5, atol=1e-5)
         np.testing.assert_array_equal(act[flat >= 0], loader.columns["action"][flat[flat >= 0]])
         assert not act[flat < 0].any()
+
+
+def test_normalised_input_that_never_varies_is_exactly_zero(tmp_path):
+    """The robot encoding of a one-robot dataset has std at the floor: normalised, it must be 0
+    (what the deployed step feeds), not float32 rounding times 1e6."""
+    from locodata.synthetic import make_synthetic_dataset
+
+    ds = make_synthetic_dataset(tmp_path / "one", robots=["go1"], terrains=["flat"],
+                                episodes_per_group=2, length=(20, 30), seed=0)
+    loader = locodata.Loader(ds, layout="groq57_robot", batch_size=2, normalize=True,
+                             shuffle=False)
+    obs = loader.episodes_batch(np.arange(2)).obs
+    enc = [c for c, n in enumerate(loader.layout.names(ds.features)) if "robot" in n]
+    assert enc and np.all(obs[:, :, enc] == 0.0)
