@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 from locodata.bc import checkpoint as ck
-from locodata.bc.step import STATE_NAMES
+from locodata.bc.step import STATE_NAMES, STEP_FORMAT
 
 from locodata.errors import LocoDataError, require
 
@@ -69,6 +69,8 @@ def export_onnx(run: str | os.PathLike, path: str | os.PathLike | None = None, *
         "locodata_action_names": json.dumps(cfg["action_names"]),
         "locodata_model": json.dumps(cfg["model"]),
         "locodata_state": json.dumps(STATE_NAMES),
+        "locodata_step_format": str(STEP_FORMAT),
+        "locodata_weights_sha256": weights_digest(run),
     }
     for k, v in meta.items():
         graph.metadata_props.add(key=k, value=v)
@@ -80,6 +82,31 @@ def export_onnx(run: str | os.PathLike, path: str | os.PathLike | None = None, *
         if err > 1e-4:
             raise LocoDataError(f"{out}: onnxruntime disagrees with torch by {err:.2e}")
     return out
+
+
+def weights_digest(run: str | os.PathLike) -> str:
+    """SHA-256 of ``RUN/model.safetensors`` (stored in the exported graph)."""
+    import hashlib
+
+    return hashlib.sha256((Path(run) / ck.WEIGHTS_NAME).read_bytes()).hexdigest()
+
+
+def check_export_current(run: str | os.PathLike, runner: OnnxRunner) -> None:
+    """Refuse a run's graph exported by another step version or from other weights.
+
+    Raises:
+        LocoDataError: with the command that re-exports it.
+    """
+    meta = runner.session.get_modelmeta().custom_metadata_map
+    path = Path(run) / ck.ONNX_NAME
+    fix = f"re-export it: locodata export {run} --onnx"
+    got = meta.get("locodata_step_format")
+    if got != str(STEP_FORMAT):
+        raise LocoDataError(f"{path}: exported by an older locodata (step format {got or 1},"
+                            f" current {STEP_FORMAT}); {fix}")
+    if meta.get("locodata_weights_sha256") != weights_digest(run):
+        raise LocoDataError(f"{path}: exported from other weights than {run}/{ck.WEIGHTS_NAME};"
+                            f" {fix}")
 
 
 def _session(path: Path, threads: int | None):

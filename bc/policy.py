@@ -226,9 +226,10 @@ class Policy:
         if backend == "torch":
             runner: Any = _TorchRunner(path, num_envs, threads)
         else:
-            from locodata.bc.export import OnnxRunner
+            from locodata.bc.export import OnnxRunner, check_export_current
 
             runner = OnnxRunner(path / ck.ONNX_NAME, num_envs, threads or 1)
+            check_export_current(path, runner)
         return cls(path, cfg, runner, builder, backend)
 
     def reset(self, env_ids: Sequence[int] | np.ndarray | None = None) -> None:

@@ -119,3 +119,25 @@ def test_onnx_backend_needs_an_export(trained_run, tmp_path):
     shutil.copytree(trained_run, copy, ignore=shutil.ignore_patterns("policy.onnx"))
     with pytest.raises(LocoDataError, match="locodata export"):
         Policy.load(copy, backend="onnx")
+
+
+def test_policy_refuses_a_stale_export(onnx_run, tmp_path):
+    """A graph from another step version, or from weights the run no longer has, would run
+    silently wrong; Policy.load must refuse it and name the fix."""
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(onnx_run, run)
+    Policy.load(run, backend="onnx")  # current: loads
+    graph = onnx.load(str(run / "policy.onnx"))
+    for prop in graph.metadata_props:
+        if prop.key == "locodata_step_format":
+            prop.value = "1"
+    onnx.save(graph, str(run / "policy.onnx"))
+    with pytest.raises(LocoDataError, match=r"step format 1.*locodata export"):
+        Policy.load(run, backend="onnx")
+    export_onnx(run)
+    with open(run / "model.safetensors", "ab") as f:  # the run's weights changed since
+        f.write(b" ")
+    with pytest.raises(LocoDataError, match="other weights"):
+        Policy.load(run, backend="onnx")
