@@ -174,3 +174,17 @@ def test_step_ignores_an_input_that_never_varied_in_the_data():
             outs.append(torch.stack(acts))
     torch.testing.assert_close(outs[1], outs[0], atol=0, rtol=0)
     assert outs[0].abs().max() < 20
+
+
+def test_train_report_lists_the_inputs_that_never_varied(trained_run):
+    """The synthetic episodes command vy = wz = 0 throughout: the report must name exactly the
+    inputs whose std is at the floor (and the policy step ignores them)."""
+    import json
+
+    from locodata.stats import CONSTANT_STD
+
+    rep = json.loads((trained_run / "report.json").read_text())
+    cfg = json.loads((trained_run / "config.json").read_text())
+    _, _, _, std = load_model(trained_run)
+    want = [n for n, s in zip(cfg["obs_names"], std.tolist(), strict=True) if s <= CONSTANT_STD]
+    assert "command.vy" in want and rep["constant_inputs"] == want
