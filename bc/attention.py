@@ -21,8 +21,9 @@ import numpy as np
 import torch
 from locodata.bc.model import GroqLoco
 from locodata.bc.reference import ReferenceRunner
-from locodata.bc.step import normalize_observation
 from torch import Tensor
+
+from locodata.stats import normalize_observation
 
 BLOCKS = ("obs", "gru")
 

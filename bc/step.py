@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import torch
 from locodata.bc.model import GroqLoco, SingleQueryAttention
 from torch import Tensor, nn
@@ -54,19 +53,6 @@ STATE_NAMES = ("obs_hist", "gru_hist", "steps")
 STEP_FORMAT = 2
 # an additive score that makes exp() underflow to exactly 0 (masked entries)
 MASKED = -1e30
-
-
-def normalize_observation(x: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
-    """``(x - mean) / std`` as the deployed step sees it: inputs that never varied in the data
-    (std at most :data:`CONSTANT_STD`) are 0, whatever their value.
-
-    Example:
-        >>> normalize_observation(np.array([2.0, 5.0]), np.array([1.0, 0.1]),
-        ...                       np.array([0.5, 1e-6])).tolist()
-        [2.0, 0.0]
-    """
-    mean, std = np.asarray(mean), np.asarray(std)
-    return np.where(std <= CONSTANT_STD, 0.0, (x - mean) / std).astype(np.float32)
 
 
 class _StepAttention(nn.Module):

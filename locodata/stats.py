@@ -28,6 +28,19 @@ STD_FLOOR = 1e-6
 CONSTANT_STD = 1.5 * STD_FLOOR
 
 
+def normalize_observation(x: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
+    """``(x - mean) / std`` as the loader and the deployed policy step see it: inputs that never
+    varied in the data (std at most :data:`CONSTANT_STD`) are 0, whatever their value.
+
+    Example:
+        >>> normalize_observation(np.array([2.0, 5.0]), np.array([1.0, 0.1]),
+        ...                       np.array([0.5, 1e-6])).tolist()
+        [2.0, 0.0]
+    """
+    mean, std = np.asarray(mean), np.asarray(std)
+    return np.where(std <= CONSTANT_STD, 0.0, (x - mean) / std).astype(np.float32)
+
+
 class _Acc:
     def __init__(self, width: int, expected: int) -> None:
         self.n = 0

@@ -256,7 +256,7 @@ class JobRunner:
     def _mean_attention(self, vectors: np.ndarray) -> dict[str, np.ndarray]:
         """Mean weight per head and age over the steps that see a full window (or all)."""
         from locodata.bc.attention import attention_weights
-        from locodata.bc.step import normalize_observation
+        from locodata.stats import normalize_observation
 
         model, mean, std = self._attention_model()
         w = attention_weights(model, normalize_observation(vectors, mean, std))
