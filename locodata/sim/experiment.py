@@ -22,6 +22,7 @@ from typing import Any
 
 from locodata.errors import LocoDataError, SelectionError
 from locodata.settings import SettingSpec, resolve_setting
+from locodata.sim.report import command_text
 
 SettingLike = str | SettingSpec | dict
 
@@ -146,10 +147,6 @@ def needed_cells(settings: list[SettingLike]) -> dict[str, list[str]]:
     return {"flat": sorted(flat), "stair": sorted(stair)}
 
 
-def _vx_text(vx: float | str) -> str:
-    return vx if isinstance(vx, str) else f"{vx:g}"
-
-
 def collect_pools(root: Path, cells: dict[str, list[str]], scale: Scale, *, workers: int,
                   seed: int, reporter: Reporter) -> list[Path]:
     """Collect (or complete) the flat pool and the stair pool under ``root``."""
@@ -167,8 +164,8 @@ def collect_pools(root: Path, cells: dict[str, list[str]], scale: Scale, *, work
         path = root / f"pool-{name}"
         resume = (path / "locodata.json").exists()
         reporter.stage(f"collect {name}", f"{','.join(robots)} on {terrains}, {episodes}"
-                       f" episode(s) each, ≤{seconds:g} s, command {_vx_text(vx)} m/s, DART noise"
-                       f" σ={noise:g}"
+                       f" episode(s) each, ≤{seconds:g} s, command {command_text(vx)} m/s,"
+                       f" DART noise σ={noise:g}"
                        + (" (resuming)" if resume else ""),
                        total=len(robots) * len(terrains.split(",")) * episodes)
         summary = collect(path, ",".join(robots), terrains, episodes=episodes, seconds=seconds,

@@ -48,6 +48,11 @@ def setting_table(setting: str, results: Any) -> tuple[list[str], int, int]:
     return rows, agree, compared
 
 
+def command_text(vx: float | str) -> str:
+    """A forward command as printed in reports: ``1`` for a constant, ``"0.8:1.2"`` for a range."""
+    return vx if isinstance(vx, str) else f"{vx:g}"
+
+
 def _fmt_s(seconds: float) -> str:
     return f"{seconds / 60:.1f} min" if seconds >= 120 else f"{seconds:.0f} s"
 
@@ -72,7 +77,8 @@ def comparison_markdown(outcomes: list[Any], shared: Any, scale: Any,
     lines += [
         "",
         f"Data per robot × skill: {scale.flat_episodes} flat episodes of ≤{scale.flat_seconds:g} s"
-        f" (trot, command {scale.flat_command_vx:g} m/s, DART noise σ={scale.noise:g}),"
+        f" (trot, command {command_text(scale.flat_command_vx)} m/s,"
+        f" DART noise σ={scale.noise:g}),"
         f" {scale.stair_episodes} stair episodes per height"
         f" ({', '.join(f'{h:g}' for h in scale.stair_heights)} m) of ≤{scale.stair_seconds:g} s"
         f" (crawl, recorded command {scale.stair_command_vx:g} m/s, DART noise"
@@ -83,7 +89,7 @@ def comparison_markdown(outcomes: list[Any], shared: Any, scale: Any,
         f" Evaluation: {scale.eval_episodes}"
         " episode(s) per cell"
         + (", commands from the data (`--command-from-data`)." if scale.command_from_data
-           else f", command {scale.flat_command_vx:g} m/s."),
+           else ", forward command 1 m/s."),
         "",
         "Each cell: ours / the paper's (✓ = success rate ≥ 0.5 over our episodes; the paper ran"
         " one). Robots' modes: ours from the composed manifest (FS is printed as the paper's"

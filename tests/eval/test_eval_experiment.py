@@ -14,7 +14,7 @@ from locodata.sim.experiment import (
     parse_settings,
     scale_named,
 )
-from locodata.sim.report import setting_table
+from locodata.sim.report import comparison_markdown, setting_table
 
 
 def test_parse_settings():
@@ -59,6 +59,20 @@ def test_setting_table_compares_with_the_paper():
     assert rows[0] == "| Robot | Mode (ours) | Mode (paper) | 13 cm | 17 cm | 21 cm | flat |"
     assert rows[2].startswith("| go1 | SO | SO | ✓ / ✓ | ✗ / ✓ | ✗ / ✗ | ✓")
     assert (agree, compared) == (2, 3)
+
+
+def test_report_prints_a_command_range():
+    from locodata.sim.experiment import SettingOutcome, StageTimes
+
+    res = _results({("go1", "flat"): True}, {"go1": "FS"})
+    outcome = SettingOutcome(setting="4", results=res, times=StageTimes(train=61.0))
+    text = comparison_markdown([outcome], StageTimes(collect=5.0), SCALES["demo"],
+                               {"cpu": "x", "cores": 2})
+    assert "(trot, command 0.8:1.2 m/s, DART noise σ=0.2)" in text
+    assert "| 4 | 0 |" in text
+    constant = scale_named("small", flat_command_vx=0.9, command_from_data=False)
+    text = comparison_markdown([outcome], StageTimes(), constant, {})
+    assert "(trot, command 0.9 m/s," in text and ", forward command 1 m/s." in text
 
 
 def test_compose_falls_back_to_the_heights_with_data(tmp_path):
