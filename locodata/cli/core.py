@@ -12,6 +12,8 @@ from rich.table import Table
 from locodata.cli.app import app
 
 console = Console()
+#: progress and warnings of commands whose ``--json`` output owns stdout
+err_console = Console(stderr=True)
 
 
 def emit_json(obj: object) -> None:

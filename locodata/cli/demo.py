@@ -146,8 +146,11 @@ def demo(
                   " attention)"),
     ]:
         console.print(f"  {label:<38} {path}")
-    console.print(f"next: locodata eval --policy {o.run} --setting-from {o.data} --episodes 3"
-                  f" --out {root}/eval-more")
+    console.print(f"next (the same table, 3 episodes per cell): locodata eval --policy {o.run}"
+                  f" --setting-from {o.data} --robots {scale.eval_robots}"
+                  f" --terrains {scale.eval_terrains}"
+                  + (" --command-from-data" if scale.command_from_data else "")
+                  + f" --episodes 3 --out {root}/eval-more")
 
 
 @app.command()
@@ -167,7 +170,7 @@ def reproduce(
     """Collect → compose → train → eval for each of the paper's settings; our table beside
     the paper's Table 2 with the cost of the run. Interrupted runs continue where they stopped.
     """
-    from locodata.cli.core import console, emit_json
+    from locodata.cli.core import console, emit_json, err_console
     from locodata.sim.evaluate import machine_info
     from locodata.sim.experiment import parse_settings, run_pipeline, scale_named
     from locodata.sim.report import comparison_markdown
@@ -191,7 +194,8 @@ def reproduce(
         (root / "reproduce.json").write_text(json.dumps(summary, indent=2) + "\n")
         state.update(text=text, summary=summary)
 
-    run_pipeline(names, sc, root, workers=workers, seed=seed, reporter=RichReporter(console),
+    reporter = RichReporter(err_console if as_json else console)  # --json: stdout is the JSON
+    run_pipeline(names, sc, root, workers=workers, seed=seed, reporter=reporter,
                  on_setting=write_report)
     text, summary = state.get("text", ""), state.get("summary", {})
     if as_json:

@@ -93,10 +93,12 @@ def eval_command(
 
     Example: locodata eval --policy runs/s3 --setting-from setting3/ --episodes 3 --out eval-s3
     """
-    from locodata.cli.core import console, emit_json
+    from locodata.cli.core import console, emit_json, err_console
     from locodata.sim.evaluate import evaluate
 
     quiet = as_json
+    if as_json:  # stdout carries the JSON only
+        console = err_console
     bar, update = progress_printer(console)
     if quiet:
         update = None

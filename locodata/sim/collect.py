@@ -35,6 +35,7 @@ from locodata.sim.collect_config import (  # noqa: F401 - re-exported (public AP
     CollectConfig,
     CollectError,
     EpisodeTask,
+    ResumeMismatchError,
     episode_seed,
     make_config,
     plan_tasks,
@@ -75,9 +76,9 @@ def _done_tasks(out: Path, config: CollectConfig) -> int:
         hint = ""
         if "noise" in diff and stored.get("noise") is not None:
             hint = f" (the stored run used --noise {stored['noise']:g})"
-        raise CollectError(
+        raise ResumeMismatchError(
             f"{out}: --resume with different parameters ({', '.join(diff)}) than the stored"
-            f" run{hint}"
+            f" run{hint}", diff
         )
     tasks = [json.loads(e).get("task", -1) for e in ds.episodes["extra"].to_pylist()]
     return max(tasks, default=-1) + 1

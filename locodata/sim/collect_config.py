@@ -30,6 +30,14 @@ class CollectError(LocoDataError):
     """Bad collection arguments or an output that cannot be written or resumed."""
 
 
+class ResumeMismatchError(CollectError):
+    """A resumed output was collected with other parameters (``differences`` names them)."""
+
+    def __init__(self, message: str, differences: list[str]) -> None:
+        super().__init__(message)
+        self.differences = differences
+
+
 @dataclass(frozen=True)
 class CollectConfig:
     """Everything that determines a collection run's data (stored in the manifest).

@@ -13,8 +13,10 @@ saw, from which the mean attention weights per head are computed afterwards.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -228,6 +230,10 @@ class JobRunner:
                     obs, priv = out
 
     def _run_policy(self, robot: RobotSpec, states, obs_list, priv_list) -> None:
+        with _torch_threads_kept():  # in-process (workers <= 1): leave the caller's setting
+            self._run_policy_jobs(robot, states, obs_list, priv_list)
+
+    def _run_policy_jobs(self, robot: RobotSpec, states, obs_list, priv_list) -> None:
         from locodata.bc.policy import ObservationBuilder, Policy
         from locodata.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
 
@@ -271,6 +277,21 @@ def _signal(obs: dict[str, np.ndarray], priv: dict[str, np.ndarray], name: str) 
 
 # ---------------------------------------------------------------------------- workers
 _WORKER: JobRunner | None = None
+
+
+@contextlib.contextmanager
+def _torch_threads_kept() -> Iterator[None]:
+    """Restore torch's thread count on exit (the policy runs single-threaded)."""
+    try:
+        import torch
+    except ImportError:
+        yield
+        return
+    threads = torch.get_num_threads()
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
 
 
 def worker_init(config: RolloutConfig, parent: int) -> None:

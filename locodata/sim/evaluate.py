@@ -276,6 +276,15 @@ def _job_results(config: RolloutConfig, jobs: list[Job],
 
 
 # ------------------------------------------------------------------------------ evaluate
+def _first_of_each(items: list, key: Any) -> list:
+    """``items`` without repeats (by ``key``), in first-seen order: a robot or terrain named
+    twice is evaluated once (its seeds would otherwise be counted twice)."""
+    seen: dict[Any, Any] = {}
+    for item in items:
+        seen.setdefault(key(item), item)
+    return list(seen.values())
+
+
 def evaluate(
     policy: str | os.PathLike,
     robots: str | Sequence[str | RobotSpec] = "go1,stoch5,b1,b2,aliengo,stoch3",
@@ -332,13 +341,18 @@ def evaluate(
         raise EvalError("batch must be >= 1 and workers >= 0")
     if seconds is not None and not seconds > 0:
         raise EvalError(f"seconds must be positive, got {seconds}")
+    if isinstance(command_vx, bool) or not isinstance(command_vx, int | float | np.number):
+        raise EvalError(f"command_vx must be a number (m/s), got {command_vx!r}"
+                        " (speed ranges are for collection)")
     if not np.isfinite(command_vx):
         raise EvalError(f"command_vx must be finite, got {command_vx}")
     specs = (registry.resolve(robots) if isinstance(robots, str) else
              [r if isinstance(r, RobotSpec) else registry.get(r) for r in robots])
+    specs = _first_of_each(specs, key=lambda s: s.id)
     terrain_list = parse_terrains(terrains) if isinstance(terrains, str) else [
         TerrainSpec.parse(t) if isinstance(t, str) else t for t in terrains]
-    names = list(dict.fromkeys(str(t) for t in terrain_list))
+    terrain_list = _first_of_each(terrain_list, key=str)
+    names = [str(t) for t in terrain_list]
 
     is_expert = str(policy) == EXPERT
     run_cfg = None if is_expert else check_run(policy)

@@ -27,6 +27,10 @@ from locodata.sim.report import command_text
 SettingLike = str | SettingSpec | dict
 
 
+class ExperimentError(LocoDataError):
+    """A demo or reproduce run that cannot go on (a one-line reason)."""
+
+
 @dataclass(frozen=True)
 class Scale:
     """How much data, training and evaluation one run of the pipeline uses."""
@@ -71,7 +75,8 @@ SCALES: dict[str, Scale] = {
                   stair_heights=(0.13,), stair_noise=0.05,
                   eval_robots="go1,stoch3,aliengo,b1,a1",
                   eval_terrains="flat,slope:25,stairs:0.13", eval_batch=4),
-    "small": Scale("small", flat_episodes=8, flat_seconds=60.0, stair_episodes=4,
+    "small": Scale("small", flat_episodes=8, flat_seconds=60.0, flat_command_vx="0.8:1.2",
+                   stair_episodes=4,
                    stair_seconds=90.0, train_steps=150, train_batch=64, warmup=15,
                    model={"emb_dim": 32, "gru_hidden": 32, "mlp_hidden": 128}, window=50,
                    stair_noise=0.05),
@@ -150,7 +155,7 @@ def needed_cells(settings: list[SettingLike]) -> dict[str, list[str]]:
 def collect_pools(root: Path, cells: dict[str, list[str]], scale: Scale, *, workers: int,
                   seed: int, reporter: Reporter) -> list[Path]:
     """Collect (or complete) the flat pool and the stair pool under ``root``."""
-    from locodata.sim.collect import collect
+    from locodata.sim.collect import ResumeMismatchError, collect
 
     pools = []
     stair_noise = scale.noise if scale.stair_noise is None else scale.stair_noise
@@ -168,9 +173,15 @@ def collect_pools(root: Path, cells: dict[str, list[str]], scale: Scale, *, work
                        f" DART noise σ={noise:g}"
                        + (" (resuming)" if resume else ""),
                        total=len(robots) * len(terrains.split(",")) * episodes)
-        summary = collect(path, ",".join(robots), terrains, episodes=episodes, seconds=seconds,
-                          workers=workers, seed=seed, resume=resume, noise=noise, command_vx=vx,
-                          progress=reporter.collect_progress)
+        try:
+            summary = collect(path, ",".join(robots), terrains, episodes=episodes,
+                              seconds=seconds, workers=workers, seed=seed, resume=resume,
+                              noise=noise, command_vx=vx, progress=reporter.collect_progress)
+        except ResumeMismatchError as exc:
+            raise ExperimentError(
+                f"{path}: holds a pool collected with other settings"
+                f" ({', '.join(exc.differences)}) than this run; use another --out, or delete"
+                " that folder (locodata demo: --fresh)") from exc
         if not summary.episodes:
             reporter.info(f"  already collected: {summary.skipped} episode(s) in {path}")
         for row in summary.rows():

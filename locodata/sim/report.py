@@ -23,7 +23,8 @@ def setting_table(setting: str, results: Any) -> tuple[list[str], int, int]:
     paper = STAIR_TABLE.get(setting, {})
     terrains = set(results.terrains)
     heights = [h for h in STAIR_HEIGHTS if _stair_terrain(h) in terrains]
-    extra = [t for t in results.terrains if not t.startswith("stairs:")]
+    paper_terrains = {_stair_terrain(h) for h in heights}
+    extra = [t for t in results.terrains if t not in paper_terrains]  # e.g. stairs:0.15, flat
     head = ["Robot", "Mode (ours)", "Mode (paper)",
             *[f"{round(h * 100)} cm" for h in heights], *extra]
     rows = ["| " + " | ".join(head) + " |",
@@ -81,7 +82,7 @@ def comparison_markdown(outcomes: list[Any], shared: Any, scale: Any,
         f" DART noise σ={scale.noise:g}),"
         f" {scale.stair_episodes} stair episodes per height"
         f" ({', '.join(f'{h:g}' for h in scale.stair_heights)} m) of ≤{scale.stair_seconds:g} s"
-        f" (crawl, recorded command {scale.stair_command_vx:g} m/s, DART noise"
+        f" (crawl, recorded command {command_text(scale.stair_command_vx)} m/s, DART noise"
         f" σ={scale.noise if scale.stair_noise is None else scale.stair_noise:g})."
         f" Training: {scale.train_steps} epochs of ≤"
         f"{scale.train_batch} episodes, warm-up {scale.warmup}, window {scale.window},"

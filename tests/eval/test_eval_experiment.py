@@ -61,6 +61,15 @@ def test_setting_table_compares_with_the_paper():
     assert (agree, compared) == (2, 3)
 
 
+def test_setting_table_keeps_stair_heights_the_paper_did_not_test():
+    res = _results({("go1", "stairs:0.13"): True, ("go1", "stairs:0.15"): False,
+                    ("go1", "flat"): True}, {"go1": "SO"})
+    rows, agree, compared = setting_table("4", res)
+    assert rows[0] == "| Robot | Mode (ours) | Mode (paper) | 13 cm | stairs:0.15 | flat |"
+    assert rows[2].startswith("| go1 | SO | SO | ✓ / ✓ | ✗ | ✓")
+    assert (agree, compared) == (1, 1)
+
+
 def test_report_prints_a_command_range():
     from locodata.sim.experiment import SettingOutcome, StageTimes
 
@@ -70,6 +79,9 @@ def test_report_prints_a_command_range():
                                {"cpu": "x", "cores": 2})
     assert "(trot, command 0.8:1.2 m/s, DART noise σ=0.2)" in text
     assert "| 4 | 0 |" in text
+    ranged = scale_named("small", stair_command_vx="0.05:0.15")
+    assert "recorded command 0.05:0.15 m/s" in comparison_markdown([outcome], StageTimes(),
+                                                                  ranged, {})
     constant = scale_named("small", flat_command_vx=0.9, command_from_data=False)
     text = comparison_markdown([outcome], StageTimes(), constant, {})
     assert "(trot, command 0.9 m/s," in text and ", forward command 1 m/s." in text
@@ -92,3 +104,14 @@ def test_compose_falls_back_to_the_heights_with_data(tmp_path):
 
     ds = locodata.open(str(out))
     assert ds.manifest.roles["go1"] == "SO" and ds.num_episodes == 4
+
+
+def test_a_pool_from_other_settings_is_refused_with_the_way_out(tmp_path):
+    from locodata.sim.experiment import ExperimentError, collect_pools
+
+    scale = scale_named("demo", flat_episodes=1, flat_seconds=0.2)
+    cells = {"flat": ["go1"], "stair": []}
+    collect_pools(tmp_path, cells, scale, workers=0, seed=0, reporter=Reporter())
+    with pytest.raises(ExperimentError, match=r"pool-flat: holds a pool collected with other"
+                                              r" settings \(seed\).*--fresh"):
+        collect_pools(tmp_path, cells, scale, workers=0, seed=1, reporter=Reporter())

@@ -102,3 +102,17 @@ def test_workers_give_the_same_records():
     two = evaluate("expert", workers=2, **kwargs)
     assert [(e.robot, e.seed, e.steps, e.mean_velocity) for e in one.episodes] == [
         (e.robot, e.seed, e.steps, e.mean_velocity) for e in two.episodes]
+
+
+def test_a_robot_or_terrain_named_twice_is_evaluated_once():
+    res = evaluate("expert", robots=["go1", "go1"], terrains=["flat", "flat"], episodes=1,
+                   expert="trot", seconds=0.2, batch=1)
+    assert res.robots == ["go1"] and res.terrains == ["flat"]
+    assert len(res.episodes) == 1 and res.cell("go1", "flat").episodes == 1
+
+
+def test_a_speed_range_is_refused_with_a_clear_error():
+    from locodata.sim.evaluate import EvalError
+
+    with pytest.raises(EvalError, match="command_vx must be a number"):
+        evaluate("expert", robots="go1", terrains="flat", command_vx="0.8:1.2", seconds=0.2)

@@ -70,3 +70,16 @@ def test_roles_default_to_the_runs_training_data(tiny_run):
 def test_roles_derived_without_a_manifest_table(eval_pool):
     roles = roles_of(eval_pool)
     assert roles == {"go1": "FS", "stoch3": "FS", "b2": "FS"}
+
+
+def test_in_process_evaluation_leaves_torch_threads_as_they_were(tiny_run):
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        evaluate(tiny_run, robots="go1", terrains="flat", episodes=1, seconds=0.1,
+                 attention="none", workers=0)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
