@@ -23,6 +23,13 @@ from typing import Any
 from locodata.errors import LocoDataError, SelectionError
 from locodata.settings import SettingSpec, resolve_setting
 from locodata.sim.report import command_text
+from locodata.sim.stage_keys import (
+    check_stage,
+    data_fingerprint,
+    file_digest,
+    stage_key,
+    write_stage,
+)
 
 SettingLike = str | SettingSpec | dict
 
@@ -267,21 +274,27 @@ def train_setting(setting: str, data: Path, root: Path, scale: Scale, *, seed: i
     from locodata.bc.train import TrainConfig, train
 
     run = root / f"run-{setting}"
-    if (run / "report.json").exists():
-        reporter.stage(f"train setting {setting}", f"reusing the finished run {run}")
-        return run
-    resume = (run / "trainer.json").exists()
     # the loader draws with replacement when B exceeds the episodes: cap B at the data size
     ds = locodata.open(str(data))
     batch = min(scale.train_batch, ds.num_episodes)
     layout, note = training_layout(scale, ds)
-    if note:
-        reporter.info(f"  {note}")
     cfg = TrainConfig(data=str(data), out=str(run), steps=scale.train_steps, batch=batch,
                       warmup=scale.warmup, window=scale.window, layout=layout,
                       model=dict(scale.model), seed=seed, threads=threads,
                       save_every=max(1, scale.train_steps // 4),
                       log_every=max(1, min(10, scale.train_steps // 4)))
+    inputs = {"stage": "train", "data": data_fingerprint(data),
+              "config": {k: v for k, v in asdict(cfg).items()
+                         if k not in ("data", "out", "threads", "save_every", "log_every")}}
+    key = stage_key(**inputs)
+    check_stage(run, key, f"a training run of setting {setting}")
+    if (run / "report.json").exists():
+        reporter.stage(f"train setting {setting}", f"reusing the finished run {run}")
+        return run
+    resume = (run / "trainer.json").exists()
+    if note:
+        reporter.info(f"  {note}")
+    write_stage(run, key, inputs)
     reporter.stage(f"train setting {setting}", f"{scale.train_steps} epochs of {batch}"
                    f" episodes, layout {layout}" + (" (resuming)" if resume else ""),
                    total=scale.train_steps)
@@ -299,9 +312,17 @@ def eval_setting(setting: str, run: Path, data: Path, root: Path, scale: Scale, 
     from locodata.sim.evaluate import evaluate
 
     out = root / f"eval-{setting}"
+    inputs = {"stage": "eval", "weights": file_digest(run / "model.safetensors"),
+              "data": data_fingerprint(data), "seed": seed,
+              "protocol": {k: getattr(scale, k) for k in (
+                  "eval_robots", "eval_terrains", "eval_episodes", "eval_batch",
+                  "command_from_data")}}
+    key = stage_key(**inputs)
+    check_stage(out, key, f"an evaluation of setting {setting}")
     if (out / RESULTS_JSON).exists():
         reporter.stage(f"eval setting {setting}", f"reusing {out}")
         return EvalResults.load(out), out
+    write_stage(out, key, inputs)
     reporter.stage(f"eval setting {setting}", f"{scale.eval_robots} on {scale.eval_terrains},"
                    f" {scale.eval_episodes} episode(s) per cell")
     res = evaluate(run, scale.eval_robots, scale.eval_terrains, episodes=scale.eval_episodes,
