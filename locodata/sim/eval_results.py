@@ -187,6 +187,8 @@ class EvalResults:
             lines.append("| " + " | ".join(row) + " |")
         lines.append("")
         lines.append(self.commands_note())
+        if self.config.get("note"):  # e.g. why the modes are unknown
+            lines += ["", f"Note: {self.config['note']}."]
         return "\n".join(lines) + "\n"
 
     def commands_note(self) -> str:

@@ -79,3 +79,14 @@ def test_cli_prints_one_line_and_exits_1(eval_pool, tmp_path, capsys):
     code = main(["eval", "--policy", "expert", "--robots", "nope", "--terrains", "flat",
                  "--out", str(tmp_path / "o")])
     assert code == 1 and "unknown robot 'nope'" in capsys.readouterr().err
+
+
+def test_unknown_roles_are_explained_in_the_table(tiny_run, tmp_path):
+    def lose_data(cfg):
+        cfg["dataset"]["uri"] = str(tmp_path / "gone")
+
+    run = _copy_run(tiny_run, tmp_path, lose_data)
+    res = evaluate(run, robots="go1", terrains="flat", seconds=0.1, attention="none")
+    assert res.role("go1") in ("", None)
+    assert f"Note: the run's dataset ({tmp_path / 'gone'}) cannot be opened: roles unknown." \
+        in res.to_markdown()
