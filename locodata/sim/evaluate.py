@@ -209,14 +209,18 @@ def _command_for(terrain: TerrainSpec, vx_default: float,
 
 
 def _attention_terrains(terrains: list[str], choice: str | Sequence[str]) -> set[str]:
-    if not isinstance(choice, str):
-        return {str(TerrainSpec.parse(t)) for t in choice}
     if choice == "all":
         return set(terrains)
     if choice == "none":
         return set()
     if choice != "auto":
-        return {str(t) for t in parse_terrains(choice)}
+        named = ([str(TerrainSpec.parse(t)) for t in choice] if not isinstance(choice, str)
+                 else [str(t) for t in parse_terrains(choice)])
+        unknown = [t for t in named if t not in terrains]
+        if unknown:
+            raise EvalError(f"--attention names {', '.join(unknown)}, which is not among the"
+                            f" evaluated terrains ({', '.join(terrains)})")
+        return set(named)
     chosen = {t for t in terrains if t == "flat"}
     stairs = [t for t in terrains if t.startswith("stairs:")]
     if stairs:  # the paper's appendix uses the 17 cm stairs
@@ -349,9 +353,13 @@ def evaluate(
     specs = (registry.resolve(robots) if isinstance(robots, str) else
              [r if isinstance(r, RobotSpec) else registry.get(r) for r in robots])
     specs = _first_of_each(specs, key=lambda s: s.id)
+    if not specs:
+        raise EvalError("no robots to evaluate")
     terrain_list = parse_terrains(terrains) if isinstance(terrains, str) else [
         TerrainSpec.parse(t) if isinstance(t, str) else t for t in terrains]
     terrain_list = _first_of_each(terrain_list, key=str)
+    if not terrain_list:
+        raise EvalError("no terrains to evaluate")
     names = [str(t) for t in terrain_list]
 
     is_expert = str(policy) == EXPERT

@@ -90,3 +90,16 @@ def test_unknown_roles_are_explained_in_the_table(tiny_run, tmp_path):
     assert res.role("go1") in ("", None)
     assert f"Note: the run's dataset ({tmp_path / 'gone'}) cannot be opened: roles unknown." \
         in res.to_markdown()
+
+
+def test_empty_selections_and_a_misspelt_attention_terrain():
+    with pytest.raises(EvalError, match="no robots to evaluate"):
+        evaluate("expert", robots=[], terrains="flat")
+    with pytest.raises(EvalError, match="no terrains to evaluate"):
+        evaluate("expert", robots="go1", terrains=[])
+
+
+def test_attention_on_a_terrain_not_evaluated(tiny_run):
+    with pytest.raises(EvalError, match=r"--attention names stairs:0.17, which is not among"
+                                        r" the evaluated terrains \(flat\)"):
+        evaluate(tiny_run, robots="go1", terrains="flat", attention="stairs:0.17")

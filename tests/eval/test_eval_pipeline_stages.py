@@ -22,8 +22,9 @@ class _Log(Reporter):
 
 
 def _scale(**overrides):
-    base = dict(flat_episodes=1, flat_seconds=3.0, noise=0.0, train_steps=2, train_batch=2, warmup=1,
-                window=8, model={"emb_dim": 8, "gru_hidden": 8, "mlp_hidden": 16, "heads": 2},
+    base = dict(flat_episodes=1, flat_seconds=3.0, noise=0.0, train_steps=2, train_batch=2,
+                warmup=1, window=8,
+                model={"emb_dim": 8, "gru_hidden": 8, "mlp_hidden": 16, "heads": 2},
                 eval_robots="go1", eval_terrains="flat", eval_batch=1)
     return scale_named("demo", **{**base, **overrides})
 

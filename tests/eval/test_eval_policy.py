@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch  # noqa: F401 - the bc extra (in dev) must be installed
+import torch  # the bc extra (in dev) must be installed
 from tests_eval_helpers import TINY_WINDOW
 
 from locodata.sim.evaluate import commands_by_skill, evaluate, roles_of
@@ -73,8 +73,6 @@ def test_roles_derived_without_a_manifest_table(eval_pool):
 
 
 def test_in_process_evaluation_leaves_torch_threads_as_they_were(tiny_run):
-    import torch
-
     before = torch.get_num_threads()
     torch.set_num_threads(2)
     try:
