@@ -58,11 +58,27 @@ class MissingExtraError(LocoDataError):
         self.module = module
 
 
+class BrokenDependencyError(LocoDataError):
+    """An optional dependency is installed but fails on import (e.g. a bad ``MUJOCO_GL``)."""
+
+
 def require(module: str, extra: str):
-    """Import ``module`` or raise :class:`MissingExtraError` naming the extra to install."""
+    """Import ``module`` or raise :class:`MissingExtraError` naming the extra to install.
+
+    A module that is installed but raises on import (MuJoCo with ``MUJOCO_GL=osmesa`` and no
+    OSMesa library, for one) gives a :class:`BrokenDependencyError` with the cause in one line.
+    """
     import importlib
+    import os
 
     try:
         return importlib.import_module(module)
     except ImportError as exc:  # pragma: no cover - depends on environment
         raise MissingExtraError(extra, module) from exc
+    except Exception as exc:  # noqa: BLE001 - any import-time failure becomes one clear line
+        gl = os.environ.get("MUJOCO_GL")
+        hint = (f"; MUJOCO_GL={gl} is set: unset it, or install that rendering backend"
+                if gl and module.split(".")[0] == "mujoco" else "")
+        raise BrokenDependencyError(
+            f"'{module}' is installed but failed to import ({type(exc).__name__}: {exc}){hint}"
+        ) from exc

@@ -67,3 +67,15 @@ def test_public_api():
                  "get_layout", "register_layout", "FORMAT_VERSION", "robots"):
         assert hasattr(locodata, name), name
     assert locodata.FORMAT_VERSION == "1.0"
+
+
+def test_require_names_the_extra_or_the_import_failure(tmp_path, monkeypatch):
+    from locodata.errors import BrokenDependencyError, MissingExtraError, require
+
+    with pytest.raises(MissingExtraError, match=r"pip install 'locodata\[sim\]'"):
+        require("locodata_no_such_module", "sim")
+    (tmp_path / "locodata_broken_module.py").write_text("raise AttributeError('no GL')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(BrokenDependencyError, match=r"'locodata_broken_module' is installed but"
+                                                    r" failed to import \(AttributeError: no GL\)"):
+        require("locodata_broken_module", "sim")
