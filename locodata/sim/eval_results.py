@@ -108,7 +108,9 @@ class CellResult:
         self.mean_duration = round(float(np.mean([r.duration for r in records])), 3)
         cmd = float(self.command[0])
         if self.terrain == "flat" and abs(cmd) > 1e-9:
-            self.speed_error = round(abs(self.mean_vx - cmd) / abs(cmd), 4)
+            # per episode, so that one too fast and one too slow episode do not cancel
+            self.speed_error = round(float(np.mean(
+                [abs(r.mean_velocity[0] - cmd) for r in records])) / abs(cmd), 4)
         prog = [r.progress for r in records if r.progress is not None]
         if prog:
             self.progress = round(float(np.mean(prog)), 4)

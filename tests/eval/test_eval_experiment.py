@@ -115,3 +115,18 @@ def test_a_pool_from_other_settings_is_refused_with_the_way_out(tmp_path):
     with pytest.raises(ExperimentError, match=r"pool-flat: holds a pool collected with other"
                                               r" settings \(seed\).*--fresh"):
         collect_pools(tmp_path, cells, scale, workers=0, seed=1, reporter=Reporter())
+
+
+def test_speed_error_does_not_let_opposite_errors_cancel():
+    from locodata.sim.eval_results import EpisodeRecord
+
+    def episode(vx):
+        return EpisodeRecord(robot="go1", terrain="flat", episode=0, seed=0,
+                             command=[1.0, 0.0, 0.0], seconds=10.0, success=True,
+                             termination="time_limit", steps=500, duration=10.0,
+                             mean_velocity=[vx, 0.0, 0.0])
+
+    cell = CellResult(robot="go1", terrain="flat", role="FS", label="SO",
+                      command=[1.0, 0.0, 0.0], command_source="--command-vx", seconds=10.0)
+    cell.add([episode(0.8), episode(1.2)])
+    assert cell.mean_vx == pytest.approx(1.0) and cell.speed_error == pytest.approx(0.2)
