@@ -233,9 +233,25 @@ class Policy:
         return cls(path, cfg, runner, builder, backend)
 
     def reset(self, env_ids: Sequence[int] | np.ndarray | None = None) -> None:
-        """Start a new episode (all environments, or just ``env_ids``)."""
-        self._builder.reset(env_ids)
-        self._runner.reset(env_ids)
+        """Start a new episode (all environments, or just ``env_ids``: indices, or a boolean
+        mask over the ``num_envs`` environments)."""
+        ids = None if env_ids is None else self._env_indices(env_ids)
+        self._builder.reset(ids)
+        self._runner.reset(ids)
+
+    def _env_indices(self, env_ids: Sequence[int] | np.ndarray) -> np.ndarray:
+        ids = np.asarray(env_ids)
+        if ids.dtype == bool:
+            if ids.shape != (self.num_envs,):
+                raise LocoDataError(f"reset mask has shape {ids.shape}, expected"
+                                    f" ({self.num_envs},)")
+            return np.flatnonzero(ids)
+        ids = ids.reshape(-1)
+        if ids.size and (not np.issubdtype(ids.dtype, np.integer)
+                         or ids.min() < -self.num_envs or ids.max() >= self.num_envs):
+            raise LocoDataError(f"reset env_ids {ids.tolist()} are not indices of the"
+                                f" {self.num_envs} environment(s)")
+        return ids.astype(np.int64) % self.num_envs
 
     def step(self, obs_raw: Mapping[str, Any] | np.ndarray) -> np.ndarray:
         """One control step: the action (``[A]``, or ``[N, A]`` for batched input).

@@ -70,7 +70,9 @@ def test_dict_input_feeds_back_its_own_actions(syn_ds, trained_run):
         assert act.shape == (12,) and act.dtype == np.float32
 
 
-def test_batched_envs_with_partial_reset_equal_single_envs(syn_ds, trained_run):
+@pytest.mark.parametrize("which", [[1], np.array([False, True, False])],
+                         ids=["indices", "boolean-mask"])
+def test_batched_envs_with_partial_reset_equal_single_envs(syn_ds, trained_run, which):
     _, ep, _ = first_episode(syn_ds)
     many = Policy.load(trained_run, num_envs=3)
     singles = [Policy.load(trained_run) for _ in range(3)]
@@ -80,7 +82,7 @@ def test_batched_envs_with_partial_reset_equal_single_envs(syn_ds, trained_run):
     rng = np.random.default_rng(0)
     for t in range(40):
         if t == 25:
-            many.reset([1])
+            many.reset(which)
             singles[1].reset()
         obs = {k: np.stack([ep[k][t] + 0.01 * i for i in range(3)]) for k in SIGNALS}
         obs["command"] = obs["command"] + rng.normal(0, 0.1, (3, 3)).astype(np.float32)
@@ -89,6 +91,14 @@ def test_batched_envs_with_partial_reset_equal_single_envs(syn_ds, trained_run):
         for i, p in enumerate(singles):
             np.testing.assert_allclose(out[i], p.step({k: v[i] for k, v in obs.items()}),
                                        atol=1e-5)
+
+
+def test_reset_ids_out_of_range_are_a_clear_error(trained_run):
+    many = Policy.load(trained_run, num_envs=2)
+    with pytest.raises(LocoDataError, match=r"reset env_ids \[2\] are not indices of the 2"):
+        many.reset([2])
+    with pytest.raises(LocoDataError, match=r"reset mask has shape \(3,\), expected \(2,\)"):
+        many.reset(np.array([True, False, True]))
 
 
 def test_interface_description(trained_run):
