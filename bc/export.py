@@ -74,13 +74,17 @@ def export_onnx(run: str | os.PathLike, path: str | os.PathLike | None = None, *
     }
     for k, v in meta.items():
         graph.metadata_props.add(key=k, value=v)
-    onnx.checker.check_model(graph)
-    onnx.save(graph, str(tmp))
-    os.replace(tmp, out)
-    if verify_steps:
-        err = compare_rollout(step, out, verify_steps)
-        if err > 1e-4:
-            raise LocoDataError(f"{out}: onnxruntime disagrees with torch by {err:.2e}")
+    try:
+        onnx.checker.check_model(graph)
+        onnx.save(graph, str(tmp))
+        if verify_steps:  # checked before it replaces a previous (good) export
+            err = compare_rollout(step, tmp, verify_steps)
+            if err > 1e-4:
+                raise LocoDataError(f"{out}: onnxruntime disagrees with torch by {err:.2e};"
+                                    " nothing written")
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
     return out
 
 

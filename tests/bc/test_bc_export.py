@@ -141,3 +141,20 @@ def test_policy_refuses_a_stale_export(onnx_run, tmp_path):
         f.write(b" ")
     with pytest.raises(LocoDataError, match="other weights"):
         Policy.load(run, backend="onnx")
+
+
+def test_an_export_that_fails_its_check_leaves_the_previous_graph(onnx_run, tmp_path,
+                                                                   monkeypatch):
+    import shutil
+
+    from locodata.bc import export
+
+    run = tmp_path / "run"
+    shutil.copytree(onnx_run, run)
+    before = (run / "policy.onnx").read_bytes()
+    # a graph that disagrees with torch (as an exporter regression would make it)
+    monkeypatch.setattr(export, "compare_rollout", lambda *a, **k: 1.0)
+    with pytest.raises(LocoDataError, match="disagrees with torch by 1.00e.00; nothing written"):
+        export_onnx(run)
+    assert (run / "policy.onnx").read_bytes() == before
+    assert not list(run.glob("*.tmp"))
