@@ -193,7 +193,13 @@ class Trainer:
                 raise SelectionError(f"{cfg.data}: {ds.num_episodes} episode(s) cannot be split"
                                      f" with val_fraction={cfg.val_fraction}")
             self.val_ds, ds = val, train_ds
-        self.stats = ds.stats if ds.stats is not None else compute_stats(ds)
+        narrowed = cfg.val_fraction > 0 or any(
+            getattr(cfg, k) is not None for k in ("robot", "terrain", "skill", "success"))
+        # a selection or split shares its pool's stats.json: normalise with the training
+        # episodes' own statistics (held-out episodes must not shape the inputs)
+        self.stats = (compute_stats(ds) if narrowed or ds.stats is None else ds.stats)
+        if resume:  # the normalisation the run started with (stored with the run)
+            self.stats = self._resume_stats(ds)
         self.loader = dd.rank_loader(ds, layout=self.layout, stats=self.stats, batch=cfg.batch,
                                      seed=cfg.seed, rank=cfg.rank, world_size=cfg.world_size)
         self.ds = ds
@@ -241,6 +247,17 @@ class Trainer:
                               for k in changed)
             raise LocoDataError(f"{self.out}: cannot resume with a different {diffs}")
         return cfg
+
+    def _resume_stats(self, ds: Any) -> Any:
+        stored = ck.read_json(self.out / ck.CONFIG_NAME).get("dataset", {})
+        now = {"episodes": int(ds.num_episodes), "frames": int(ds.num_frames)}
+        was = {k: stored.get(k) for k in now}
+        if was != now:
+            raise LocoDataError(
+                f"{self.out}: the training data changed since this run started ({was['episodes']}"
+                f" episodes / {was['frames']} frames, now {now['episodes']} / {now['frames']});"
+                " resume on the same data, or start a new run")
+        return ck.read_json(self.out / ck.STATS_NAME)
 
     def _write_static(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -296,6 +313,8 @@ class Trainer:
         self.frames, self.seconds = int(prog["frames"]), float(prog["seconds"])
         self.loss_first = prog.get("loss_first")
         self.resumed_from = self.epoch
+        if self.cfg.rank == 0:
+            _trim_metrics(self.out / ck.METRICS_NAME, self.epoch)
 
     # ---------------------------------------------------------------------------- training
     def train_epoch(self, batch: Any = None) -> dict[str, Any]:
@@ -342,9 +361,12 @@ class Trainer:
         cfg = self.cfg
         log_file = self.out / ck.METRICS_NAME
         window: list[dict[str, Any]] = []
+        start: dict[str, Any] | None = None
         try:
             while self.epoch < cfg.steps:
+                start = self._epoch_start_state()
                 m = self.train_epoch()
+                start = None
                 window.append(m)
                 if progress is not None:
                     progress(m)
@@ -354,10 +376,24 @@ class Trainer:
                 if self.epoch % cfg.save_every == 0 and self.epoch < cfg.steps:
                     self.save()
         except KeyboardInterrupt:
+            if start is not None:  # mid-epoch: save the state the epoch started from
+                self._restore_epoch_start(start)
             self.save()
             raise
         self.save()
         return self.report(window)
+
+    def _epoch_start_state(self) -> dict[str, Any]:
+        """Weights and optimiser state before an epoch's updates (an interrupted epoch is
+        undone, so the checkpoint matches its epoch count and the resume redoes it exactly)."""
+        return {"model": copy.deepcopy(self.model.state_dict()),
+                "loss": copy.deepcopy(self.loss_fn.state_dict()),
+                "opt": copy.deepcopy(self.opt.state_dict())}
+
+    def _restore_epoch_start(self, state: dict[str, Any]) -> None:
+        self.model.load_state_dict(state["model"])
+        self.loss_fn.load_state_dict(state["loss"])
+        self.opt.load_state_dict(state["opt"])
 
     def report(self, recent: list[dict[str, Any]]) -> TrainReport:
         last = recent[-10:]
@@ -381,6 +417,18 @@ class Trainer:
         if self.cfg.rank == 0:
             ck.write_json(self.out / ck.REPORT_NAME, rep.to_dict())
         return rep
+
+
+def _trim_metrics(path: Path, epoch: int) -> None:
+    """Drop metric lines past the checkpoint's epoch (logged before a crash, redone now)."""
+    import json
+
+    if not path.exists():
+        return
+    lines = path.read_text().splitlines(keepends=True)
+    kept = [ln for ln in lines if ln.strip() and json.loads(ln).get("epoch", 0) <= epoch]
+    if len(kept) != len(lines):
+        path.write_text("".join(kept))
 
 
 def _json_line(m: dict[str, Any]) -> str:

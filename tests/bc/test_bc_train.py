@@ -85,6 +85,68 @@ def test_resume_continues_exactly(syn_ds, tmp_path):
         assert torch.equal(wa[name], wb[name]), name
 
 
+def test_an_interrupt_mid_epoch_resumes_as_if_it_never_happened(syn_ds, tmp_path,
+                                                                  monkeypatch):
+    straight = train(cfg(syn_ds, tmp_path / "a", steps=4))
+    calls = {"n": 0}
+    adam_step = torch.optim.Adam.step
+
+    def ctrl_c_at_the_ninth_update(self, *args, **kwargs):  # a Ctrl-C inside epoch 2
+        calls["n"] += 1
+        if calls["n"] == straight.updates // 4 + 3:
+            raise KeyboardInterrupt
+        return adam_step(self, *args, **kwargs)
+
+    monkeypatch.setattr(torch.optim.Adam, "step", ctrl_c_at_the_ninth_update)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg(syn_ds, tmp_path / "b", steps=4))
+    monkeypatch.setattr(torch.optim.Adam, "step", adam_step)
+    assert json.loads((tmp_path / "b" / ck.TRAINER_NAME).read_text())["epoch"] == 1
+    resumed = train(cfg(syn_ds, tmp_path / "b", steps=4), resume=True)
+    assert resumed.updates == straight.updates
+    wa, _ = ck.load_tensors(tmp_path / "a" / ck.WEIGHTS_NAME)
+    wb, _ = ck.load_tensors(tmp_path / "b" / ck.WEIGHTS_NAME)
+    for name in wa:
+        assert torch.equal(wa[name], wb[name]), name
+
+
+def test_resume_after_a_crash_keeps_one_metrics_line_per_epoch(syn_ds, tmp_path):
+    train(cfg(syn_ds, tmp_path / "r", steps=3))  # checkpoint at epoch 2, metrics to epoch 3
+    prog = json.loads((tmp_path / "r" / ck.TRAINER_NAME).read_text())
+    assert prog["epoch"] == 3
+    run = tmp_path / "r"
+    # a crash after epoch 3 was logged but before its checkpoint: roll the checkpoint back
+    train(cfg(syn_ds, tmp_path / "two", steps=2))
+    for name in (ck.WEIGHTS_NAME, ck.OPTIMIZER_NAME, ck.TRAINER_NAME):
+        (run / name).write_bytes((tmp_path / "two" / name).read_bytes())
+    train(cfg(syn_ds, run, steps=5), resume=True)
+    epochs = [json.loads(line)["epoch"] for line in
+              (run / ck.METRICS_NAME).read_text().splitlines()]
+    assert epochs == [1, 2, 3, 4, 5]
+
+
+def test_resume_refuses_data_that_changed(tmp_path):
+    import shutil
+
+    from locodata.synthetic import make_synthetic_dataset
+
+    path = tmp_path / "d"
+    data = make_synthetic_dataset(path, robots=["go1"], terrains=["flat"],
+                                  episodes_per_group=3, length=(20, 30))
+    train(cfg(data, tmp_path / "r", steps=2, batch=2))
+    shutil.rmtree(path)  # the same folder now holds more episodes
+    make_synthetic_dataset(path, robots=["go1"], terrains=["flat"], episodes_per_group=4,
+                           length=(20, 30))
+    with pytest.raises(LocoDataError, match=r"training data changed since this run started"
+                                            r" \(3 episodes"):
+        Trainer(cfg(data, tmp_path / "r", steps=4, batch=2), resume=True)
+
+
+def test_a_split_is_normalised_with_its_training_episodes(syn_ds, tmp_path):
+    trainer = Trainer(cfg(syn_ds, tmp_path / "r", val_fraction=0.5, steps=1))
+    assert trainer.stats["frames"] == trainer.ds.num_frames < syn_ds.num_frames
+
+
 def test_refuses_to_overwrite_or_change_a_run(trained_run, syn_ds):
     with pytest.raises(LocoDataError, match="already holds a training run"):
         Trainer(cfg(syn_ds, trained_run))
