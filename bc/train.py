@@ -145,6 +145,10 @@ class TrainReport:
 ProgressFn = Callable[[dict[str, Any]], None]
 
 
+#: epochs averaged (frame-weighted) into the report's ``loss_last``
+RECENT_EPOCHS = 10
+
+
 def _select(ds: Any, cfg: TrainConfig) -> Any:
     kw = {k: getattr(cfg, k) for k in ("robot", "terrain", "skill", "success")
           if getattr(cfg, k) is not None}
@@ -224,6 +228,8 @@ class Trainer:
         self.opt = torch.optim.Adam(self.params, lr=cfg.lr)
         self.epoch = self.updates = self.frames = 0
         self.seconds = 0.0
+        # loss and frames of the last epochs (the report's loss_last, kept across a resume)
+        self.recent: list[dict[str, float]] = []
         self.loss_first: float | None = None
         if resume:
             self._load_checkpoint()
@@ -292,6 +298,7 @@ class Trainer:
         ck.write_json(self.out / ck.TRAINER_NAME, {
             "epoch": self.epoch, "updates": self.updates, "frames": self.frames,
             "seconds": self.seconds, "loss_first": self.loss_first,
+            "recent": self.recent[-RECENT_EPOCHS:],
         })
 
     def _load_checkpoint(self) -> None:
@@ -312,6 +319,8 @@ class Trainer:
         self.epoch, self.updates = int(prog["epoch"]), int(prog["updates"])
         self.frames, self.seconds = int(prog["frames"]), float(prog["seconds"])
         self.loss_first = prog.get("loss_first")
+        self.recent = [{"loss": float(m["loss"]), "frames": int(m["frames"])}
+                       for m in prog.get("recent", [])]
         self.resumed_from = self.epoch
         if self.cfg.rank == 0:
             _trim_metrics(self.out / ck.METRICS_NAME, self.epoch)
@@ -360,14 +369,14 @@ class Trainer:
         """Train up to ``cfg.steps`` epochs, checkpointing; returns the final report."""
         cfg = self.cfg
         log_file = self.out / ck.METRICS_NAME
-        window: list[dict[str, Any]] = []
         start: dict[str, Any] | None = None
         try:
             while self.epoch < cfg.steps:
                 start = self._epoch_start_state()
                 m = self.train_epoch()
                 start = None
-                window.append(m)
+                self.recent = [*self.recent[-(RECENT_EPOCHS - 1):],
+                               {"loss": m["loss"], "frames": m["frames"]}]
                 if progress is not None:
                     progress(m)
                 if cfg.rank == 0 and (self.epoch % cfg.log_every == 0 or self.epoch == cfg.steps):
@@ -381,7 +390,7 @@ class Trainer:
             self.save()
             raise
         self.save()
-        return self.report(window)
+        return self.report()
 
     def _epoch_start_state(self) -> dict[str, Any]:
         """Weights and optimiser state before an epoch's updates (an interrupted epoch is
@@ -395,8 +404,9 @@ class Trainer:
         self.loss_fn.load_state_dict(state["loss"])
         self.opt.load_state_dict(state["opt"])
 
-    def report(self, recent: list[dict[str, Any]]) -> TrainReport:
-        last = recent[-10:]
+    def report(self) -> TrainReport:
+        """The final report (``loss_last``: the last :data:`RECENT_EPOCHS` epochs)."""
+        last = self.recent[-RECENT_EPOCHS:]
         loss_last = (sum(m["loss"] * m["frames"] for m in last)
                      / max(sum(m["frames"] for m in last), 1)) if last else float("nan")
         rep = TrainReport(

@@ -79,6 +79,7 @@ def test_resume_continues_exactly(syn_ds, tmp_path):
     train(cfg(syn_ds, tmp_path / "b", steps=2))
     resumed = train(cfg(syn_ds, tmp_path / "b", steps=4), resume=True)
     assert resumed.resumed_from == 2 and resumed.updates == straight.updates
+    assert resumed.loss_last == straight.loss_last  # over all 4 epochs, not the last 2
     wa, _ = ck.load_tensors(tmp_path / "a" / ck.WEIGHTS_NAME)
     wb, _ = ck.load_tensors(tmp_path / "b" / ck.WEIGHTS_NAME)
     for name in wa:
