@@ -274,6 +274,12 @@ class Policy:
                                     f" (layout '{self.layout.name}')")
             vec = vec.reshape(self.num_envs, self.obs_dim)
             self._builder.skip()
+        if not np.isfinite(vec).all():  # a NaN would stay in the carried state all episode
+            bad = np.flatnonzero(~np.isfinite(vec).all(0))
+            names = [self.obs_names[i] if i < len(self.obs_names) else str(i) for i in bad]
+            raise LocoDataError(f"observation has NaN or inf in {', '.join(names[:4])}"
+                                + (" ..." if len(names) > 4 else "")
+                                + "; the policy did not step")
         action = self._runner.step(vec)
         self._builder.record_action(action)
         return action if batched else action[0]

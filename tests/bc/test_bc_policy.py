@@ -118,6 +118,10 @@ def test_bad_inputs(trained_run, syn_ds):
         policy.step({k: v for k, v in obs.items() if k != "command"})
     with pytest.raises(LocoDataError, match=r"shape \(56,\), expected \(57,\)"):
         policy.step(np.zeros(56, np.float32))
+    joint_vel = obs["joint_vel"].copy()
+    joint_vel[2] = np.nan
+    with pytest.raises(LocoDataError, match=r"NaN or inf in joint_vel.FL_knee; the policy did"):
+        policy.step({**obs, "joint_vel": joint_vel})
     with pytest.raises(LocoDataError, match="unknown backend"):
         Policy.load(trained_run, backend="tf")
     with pytest.raises(LocoDataError, match="not a locodata training run"):
