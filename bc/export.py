@@ -90,9 +90,9 @@ def export_onnx(run: str | os.PathLike, path: str | os.PathLike | None = None, *
 
 def weights_digest(run: str | os.PathLike) -> str:
     """SHA-256 of ``RUN/model.safetensors`` (stored in the exported graph)."""
-    import hashlib
+    from locodata.io import sha256_file
 
-    return hashlib.sha256((Path(run) / ck.WEIGHTS_NAME).read_bytes()).hexdigest()
+    return sha256_file(Path(run) / ck.WEIGHTS_NAME)
 
 
 def check_export_current(run: str | os.PathLike, runner: OnnxRunner) -> None:

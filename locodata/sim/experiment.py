@@ -21,15 +21,10 @@ from pathlib import Path
 from typing import Any
 
 from locodata.errors import LocoDataError, SelectionError
+from locodata.io import sha256_file
 from locodata.settings import SettingSpec, resolve_setting
 from locodata.sim.report import command_text
-from locodata.sim.stage_keys import (
-    check_stage,
-    data_fingerprint,
-    file_digest,
-    stage_key,
-    write_stage,
-)
+from locodata.sim.stage_keys import check_stage, data_fingerprint, stage_key, write_stage
 
 SettingLike = str | SettingSpec | dict
 
@@ -312,7 +307,7 @@ def eval_setting(setting: str, run: Path, data: Path, root: Path, scale: Scale, 
     from locodata.sim.evaluate import evaluate
 
     out = root / f"eval-{setting}"
-    inputs = {"stage": "eval", "weights": file_digest(run / "model.safetensors"),
+    inputs = {"stage": "eval", "weights": sha256_file(run / "model.safetensors"),
               "data": data_fingerprint(data), "seed": seed,
               "protocol": {k: getattr(scale, k) for k in (
                   "eval_robots", "eval_terrains", "eval_episodes", "eval_batch",

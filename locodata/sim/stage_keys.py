@@ -34,15 +34,6 @@ def stage_key(**inputs: Any) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def file_digest(path: Path) -> str:
-    """SHA-256 of one file (e.g. a run's weights)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def data_fingerprint(dataset_dir: Path) -> dict[str, Any]:
     """What a composed dataset was made from: its provenance and setting (not its timestamps)."""
     manifest = json.loads((Path(dataset_dir) / "locodata.json").read_text())
