@@ -15,7 +15,10 @@
 ==========================  =====================================================================
 
 Every file is written to a temporary name and renamed, and ``trainer.json`` is written after the
-weights, each carrying the epoch, so an interrupted save is detected on resume.
+weights, each carrying the epoch, so an interrupted save is detected on resume. Before a save
+replaces them, the three checkpoint files are kept as ``*.prev`` (hard links, or copies where
+the filesystem has none): a resume after a save that died half-way continues from that previous
+checkpoint instead of giving up.
 """
 
 from __future__ import annotations
@@ -41,6 +44,32 @@ TRAINER_NAME = "trainer.json"
 METRICS_NAME = "metrics.jsonl"
 REPORT_NAME = "report.json"
 ONNX_NAME = "policy.onnx"
+#: the files of one checkpoint (``trainer.json`` last), and the suffix of the kept previous one
+CHECKPOINT_FILES = (WEIGHTS_NAME, OPTIMIZER_NAME, TRAINER_NAME)
+PREVIOUS_SUFFIX = ".prev"
+
+
+def keep_previous_checkpoint(run: str | os.PathLike) -> None:
+    """Keep the current checkpoint files as ``*.prev`` (a later save replaces the originals)."""
+    import shutil
+
+    run = Path(run)
+    if not all((run / n).exists() for n in CHECKPOINT_FILES):
+        return
+    for name in CHECKPOINT_FILES:
+        prev = run / (name + PREVIOUS_SUFFIX)
+        prev.unlink(missing_ok=True)
+        try:
+            os.link(run / name, prev)
+        except OSError:
+            shutil.copy2(run / name, prev)
+
+
+def restore_previous_checkpoint(run: str | os.PathLike) -> None:
+    """Put the kept ``*.prev`` checkpoint back in place (``trainer.json`` last)."""
+    run = Path(run)
+    for name in CHECKPOINT_FILES:
+        _atomic_write_bytes(run / name, (run / (name + PREVIOUS_SUFFIX)).read_bytes())
 
 
 def _atomic_write_bytes(path: Path, data: bytes) -> None:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import copy
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -288,6 +289,7 @@ class Trainer:
         """Checkpoint weights, optimizer and progress (rank 0 only)."""
         if self.cfg.rank != 0:
             return
+        ck.keep_previous_checkpoint(self.out)
         meta = {"epoch": str(self.epoch)}
         weights = {n: p for n, p in self.named_parameters()}
         weights["obs_mean"] = torch.from_numpy(self.obs_mean.astype(np.float32))
@@ -301,13 +303,31 @@ class Trainer:
             "recent": self.recent[-RECENT_EPOCHS:],
         })
 
-    def _load_checkpoint(self) -> None:
-        prog = ck.read_json(self.out / ck.TRAINER_NAME)
-        weights, wmeta = ck.load_tensors(self.out / ck.WEIGHTS_NAME)
-        opt_state, ometa = ck.load_tensors(self.out / ck.OPTIMIZER_NAME)
+    def _read_checkpoint(self, suffix: str = "") -> tuple[dict, dict, dict] | None:
+        """(progress, weights, optimizer state) of one checkpoint set, None if inconsistent."""
+        files = [self.out / (n + suffix) for n in ck.CHECKPOINT_FILES]
+        if not all(f.exists() for f in files):
+            return None
+        prog = ck.read_json(files[2])
+        weights, wmeta = ck.load_tensors(files[0])
+        opt_state, ometa = ck.load_tensors(files[1])
         if wmeta.get("epoch") != str(prog["epoch"]) or ometa.get("epoch") != str(prog["epoch"]):
-            raise LocoDataError(f"{self.out}: checkpoint files disagree on the epoch (interrupted"
-                                " save); the run cannot be resumed")
+            return None
+        return prog, weights, opt_state
+
+    def _load_checkpoint(self) -> None:
+        found = self._read_checkpoint()
+        if found is None:  # the last save died half-way: the one before it
+            found = self._read_checkpoint(ck.PREVIOUS_SUFFIX)
+            if found is None:
+                raise LocoDataError(f"{self.out}: checkpoint files disagree on the epoch"
+                                    " (interrupted save) and no previous checkpoint is kept;"
+                                    " the run cannot be resumed")
+            warnings.warn(f"{self.out}: the last checkpoint save was interrupted; resuming from"
+                          f" the previous one (epoch {found[0]['epoch']})", stacklevel=2)
+            if self.cfg.rank == 0:  # the run's files are one consistent checkpoint again
+                ck.restore_previous_checkpoint(self.out)
+        prog, weights, opt_state = found
         params = dict(self.named_parameters())
         missing = sorted(set(params) - set(weights))
         if missing:

@@ -161,12 +161,28 @@ def test_nothing_to_resume(syn_ds, tmp_path):
 
 
 def test_interrupted_save_is_detected(syn_ds, tmp_path):
-    train(cfg(syn_ds, tmp_path / "r", steps=2))
+    train(cfg(syn_ds, tmp_path / "r", steps=2))  # one save only: nothing earlier is kept
     prog = json.loads((tmp_path / "r" / ck.TRAINER_NAME).read_text())
     prog["epoch"] = 7
     (tmp_path / "r" / ck.TRAINER_NAME).write_text(json.dumps(prog))
-    with pytest.raises(LocoDataError, match="disagree on the epoch"):
+    with pytest.raises(LocoDataError, match="disagree on the epoch.*no previous checkpoint"):
         Trainer(cfg(syn_ds, tmp_path / "r", steps=9), resume=True)
+
+
+def test_a_save_that_died_half_way_resumes_from_the_previous_checkpoint(syn_ds, tmp_path):
+    straight = train(cfg(syn_ds, tmp_path / "a", steps=6))
+    run = tmp_path / "b"
+    train(cfg(syn_ds, run, steps=4))  # saves at epoch 2 (kept as *.prev) and epoch 4
+    # the epoch-4 save died after the weights: the optimizer and trainer.json are epoch 2's
+    for name in (ck.OPTIMIZER_NAME, ck.TRAINER_NAME):
+        (run / name).write_bytes((run / (name + ck.PREVIOUS_SUFFIX)).read_bytes())
+    with pytest.warns(UserWarning, match=r"resuming from the previous one \(epoch 2\)"):
+        resumed = train(cfg(syn_ds, run, steps=6), resume=True)
+    assert resumed.resumed_from == 2 and resumed.updates == straight.updates
+    wa, _ = ck.load_tensors(tmp_path / "a" / ck.WEIGHTS_NAME)
+    wb, _ = ck.load_tensors(run / ck.WEIGHTS_NAME)
+    for name in wa:
+        assert torch.equal(wa[name], wb[name]), name
 
 
 def test_dataset_without_the_layouts_signals(syn_ds, tmp_path):
