@@ -150,9 +150,12 @@ ProgressFn = Callable[[dict[str, Any]], None]
 RECENT_EPOCHS = 10
 
 
+#: the TrainConfig fields that select a part of the dataset
+SELECTION_FIELDS = ("robot", "terrain", "skill", "success")
+
+
 def _select(ds: Any, cfg: TrainConfig) -> Any:
-    kw = {k: getattr(cfg, k) for k in ("robot", "terrain", "skill", "success")
-          if getattr(cfg, k) is not None}
+    kw = {k: getattr(cfg, k) for k in SELECTION_FIELDS if getattr(cfg, k) is not None}
     for k in ("robot", "terrain", "skill"):
         if k in kw:
             kw[k] = [v for v in str(kw[k]).split(",") if v]
@@ -198,8 +201,8 @@ class Trainer:
                 raise SelectionError(f"{cfg.data}: {ds.num_episodes} episode(s) cannot be split"
                                      f" with val_fraction={cfg.val_fraction}")
             self.val_ds, ds = val, train_ds
-        narrowed = cfg.val_fraction > 0 or any(
-            getattr(cfg, k) is not None for k in ("robot", "terrain", "skill", "success"))
+        narrowed = cfg.val_fraction > 0 or any(getattr(cfg, k) is not None
+                                               for k in SELECTION_FIELDS)
         # a selection or split shares its pool's stats.json: normalise with the training
         # episodes' own statistics (held-out episodes must not shape the inputs)
         self.stats = (compute_stats(ds) if narrowed or ds.stats is None else ds.stats)

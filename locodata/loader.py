@@ -35,7 +35,7 @@ import numpy as np
 from locodata.batch import Batch, merge_copies, put_scaled, zero_padding
 from locodata.errors import SelectionError
 from locodata.layouts import ROBOT_ENCODING, Layout, get_layout
-from locodata.stats import CONSTANT_STD, layout_normalization
+from locodata.stats import inverse_std, layout_normalization
 
 if TYPE_CHECKING:
     from locodata.reader import Dataset
@@ -182,9 +182,7 @@ class Loader:
                 raise SelectionError(f"{self._stats_where}: the entry for layout term"
                                      f" '{t.label}' has {np.size(mean)} values, the term has {w}")
             mean = np.broadcast_to(np.asarray(mean, np.float32), (w,))
-            std = np.asarray(std, np.float32)
-            inv = np.broadcast_to(np.where(std <= CONSTANT_STD, 0.0, 1.0 / std).astype(np.float32),
-                                  (w,))
+            inv = np.broadcast_to(inverse_std(std), (w,))
             if key is None:  # constant per robot: gathered normalised, last row = padding
                 self._enc = np.zeros((len(self.robot_specs) + 1, w), np.float32)
                 self._enc[:-1] = (np.array([r.encoding() for r in self.robot_specs]) - mean) * inv

@@ -28,6 +28,12 @@ STD_FLOOR = 1e-6
 CONSTANT_STD = 1.5 * STD_FLOOR
 
 
+def inverse_std(std: np.ndarray) -> np.ndarray:
+    """``1 / std`` as float32, 0 for inputs that never varied (std at most :data:`CONSTANT_STD`)."""
+    std = np.asarray(std, np.float32)
+    return np.where(std <= CONSTANT_STD, 0.0, 1.0 / std).astype(np.float32)
+
+
 def normalize_observation(x: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
     """``(x - mean) / std`` as the loader and the deployed policy step see it: inputs that never
     varied in the data (std at most :data:`CONSTANT_STD`) are 0, whatever their value.
@@ -37,8 +43,7 @@ def normalize_observation(x: np.ndarray, mean: np.ndarray, std: np.ndarray) -> n
         ...                       np.array([0.5, 1e-6])).tolist()
         [2.0, 0.0]
     """
-    mean, std = np.asarray(mean), np.asarray(std)
-    return np.where(std <= CONSTANT_STD, 0.0, (x - mean) / std).astype(np.float32)
+    return ((np.asarray(x) - np.asarray(mean)) * inverse_std(std)).astype(np.float32)
 
 
 class _Acc:
