@@ -18,6 +18,7 @@ Example:
 from __future__ import annotations
 
 import copy
+import math
 import time
 import warnings
 from collections.abc import Callable
@@ -37,8 +38,11 @@ from locodata.bc.model import ChunkState, GroqLoco, GroqLocoConfig
 from locodata.errors import LocoDataError, SelectionError
 from locodata.stats import CONSTANT_STD
 
+LR_SCHEDULES = ("constant", "cosine")
+
 # changing these on --resume would make the run something else
-FIXED_ON_RESUME = ("data", "batch", "window", "tbptt", "warmup", "lr", "seed", "layout",
+FIXED_ON_RESUME = ("data", "batch", "window", "tbptt", "warmup", "lr", "lr_schedule", "lr_final",
+                   "seed", "layout",
                    "robot_encoding", "delta", "model", "robot", "terrain", "skill", "success",
                    "val_fraction", "world_size")
 
@@ -55,7 +59,13 @@ class TrainConfig:
         window: attention window W for both histories.
         tbptt: steps per update and BPTT truncation (T_u).
         warmup: epochs during which the state is reset after every update (E_w).
-        lr: Adam learning rate.
+        lr: Adam learning rate (the paper's constant rate, or the start of the schedule).
+        lr_schedule: ``"constant"`` (the paper) or ``"cosine"``: epoch e of ``steps`` trains at
+            ``lr_final + (lr - lr_final) * (1 + cos(pi * e / steps)) / 2``. The decay matters on
+            non-periodic data (the stair crawl): with a constant rate every epoch ends on
+            updates from the episodes' last chunks, and the weights follow them (see
+            docs/bc.md#learning-rate-schedule).
+        lr_final: the cosine schedule's last rate.
         seed: sampling and initialisation seed.
         layout: observation layout name.
         robot_encoding: append the robot encoding (appendix-B ablation; layout ``groq57_robot``).
@@ -81,6 +91,8 @@ class TrainConfig:
     tbptt: int = 20
     warmup: int = 50
     lr: float = 1e-3
+    lr_schedule: str = "constant"
+    lr_final: float = 1e-5
     seed: int = 0
     layout: str = "groq57"
     robot_encoding: bool = False
@@ -104,6 +116,11 @@ class TrainConfig:
                 raise LocoDataError(f"train config: {name} must be positive")
         if self.warmup < 0:
             raise LocoDataError("train config: warmup must be >= 0")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise LocoDataError(f"train config: lr_schedule must be one of"
+                                f" {', '.join(LR_SCHEDULES)}, not {self.lr_schedule!r}")
+        if not 0.0 <= self.lr_final <= self.lr:
+            raise LocoDataError("train config: lr_final must be in [0, lr]")
         if not 0.0 <= self.val_fraction < 1.0:
             raise LocoDataError("train config: val_fraction must be in [0, 1)")
         if self.robot_encoding and self.layout == "groq57":
@@ -111,6 +128,14 @@ class TrainConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+    def lr_at(self, epoch: int) -> float:
+        """Learning rate of epoch ``epoch`` (0-based) under the schedule."""
+        if self.lr_schedule == "constant":
+            return float(self.lr)
+        frac = min(max(epoch / self.steps, 0.0), 1.0)
+        return float(self.lr_final + (self.lr - self.lr_final) * 0.5 * (1.0 + math.cos(math.pi
+                                                                                        * frac)))
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
@@ -366,6 +391,9 @@ class Trainer:
             n_steps = dd.all_reduce_max(n_steps, self.device)
             self.averager.plan(batch, cfg.tbptt, n_steps)
         warm = self.epoch < cfg.warmup
+        lr = cfg.lr_at(self.epoch)
+        for group in self.opt.param_groups:
+            group["lr"] = lr
         res = train_on_batch(self.model, self.loss_fn, self.opt, batch, tbptt=cfg.tbptt,
                              warm=warm, n_steps=n_steps, before_step=self.averager)
         if self.averager is not None:  # metrics of the global batch, on every rank
@@ -385,7 +413,7 @@ class Trainer:
             "epoch": self.epoch, "updates": self.updates, "loss": loss_mean,
             "action_mse": res.mse_sum / max(frames, 1), "frames": frames,
             "frames_per_s": frames / dt if dt > 0 else 0.0, "seconds": dt,
-            "sigma": self.loss_fn.sigma.tolist(), "warmup": warm,
+            "sigma": self.loss_fn.sigma.tolist(), "warmup": warm, "lr": lr,
         }
 
     def fit(self, progress: ProgressFn | None = None) -> TrainReport:

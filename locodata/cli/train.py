@@ -16,7 +16,8 @@ from locodata.cli.progress import stage_progress
 console = Console(stderr=True)
 
 # options whose value is taken from the stored run on --resume unless given
-_RESUMABLE = ("batch", "window", "tbptt", "warmup", "lr", "seed", "layout", "val_fraction",
+_RESUMABLE = ("batch", "window", "tbptt", "warmup", "lr", "lr_schedule", "lr_final", "seed",
+              "layout", "val_fraction",
               "robot", "terrain", "skill", "save_every", "log_every")
 
 
@@ -88,6 +89,11 @@ def train(
     warmup: Annotated[int | None, typer.Option(help="epochs resetting the state after each"
                                                " update [50]")] = None,
     lr: Annotated[float | None, typer.Option(help="Adam learning rate [1e-3]")] = None,
+    lr_schedule: Annotated[str | None, typer.Option(
+        help="constant (the paper) or cosine (decays to --lr-final over --steps; better on"
+             " non-periodic data such as stairs) [constant]")] = None,
+    lr_final: Annotated[float | None, typer.Option(help="cosine schedule's last rate [1e-5]")
+                        ] = None,
     seed: Annotated[int | None, typer.Option(help="seed [0]")] = None,
     robot_encoding: Annotated[bool, typer.Option(
         "--robot-encoding", help="append the robot encoding (appendix-B ablation)")] = False,
@@ -119,6 +125,7 @@ def train(
 
     given = {k: v for k, v in {
         "batch": batch, "window": window, "tbptt": tbptt, "warmup": warmup, "lr": lr,
+        "lr_schedule": lr_schedule, "lr_final": lr_final,
         "seed": seed, "layout": layout, "robot": robot, "terrain": terrain, "skill": skill,
         "val_fraction": val_fraction, "save_every": save_every, "log_every": log_every,
     }.items() if v is not None}

@@ -86,6 +86,31 @@ def test_resume_continues_exactly(syn_ds, tmp_path):
         assert torch.equal(wa[name], wb[name]), name
 
 
+def test_cosine_schedule_decays_to_lr_final_and_resumes_exactly(syn_ds, tmp_path):
+    c = cfg(syn_ds, tmp_path / "a", steps=4, lr_schedule="cosine", lr_final=1e-4)
+    assert [round(c.lr_at(e), 6) for e in range(5)] == [0.001, 0.000868, 0.00055, 0.000232,
+                                                        0.0001]
+    assert cfg(syn_ds, tmp_path / "c", steps=4).lr_at(3) == 1e-3  # the paper's constant rate
+    straight = train(c)
+    lines = [json.loads(x) for x in (tmp_path / "a" / ck.METRICS_NAME).read_text().splitlines()]
+    assert [round(m["lr"], 6) for m in lines] == [0.001, 0.000868, 0.00055, 0.000232]
+    half = Trainer(cfg(syn_ds, tmp_path / "b", steps=4, lr_schedule="cosine", lr_final=1e-4))
+    half.train_epoch(), half.train_epoch()  # stopped after 2 of 4 epochs
+    half.save()
+    with pytest.raises(LocoDataError, match="different lr_schedule"):
+        Trainer(cfg(syn_ds, tmp_path / "b", steps=4), resume=True)
+    resumed = train(cfg(syn_ds, tmp_path / "b", steps=4, lr_schedule="cosine", lr_final=1e-4),
+                    resume=True)
+    assert resumed.updates == straight.updates
+    wa, _ = ck.load_tensors(tmp_path / "a" / ck.WEIGHTS_NAME)
+    wb, _ = ck.load_tensors(tmp_path / "b" / ck.WEIGHTS_NAME)
+    for name in wa:
+        assert torch.equal(wa[name], wb[name]), name
+    # the constant run differs: the schedule changes the updates
+    const = train(cfg(syn_ds, tmp_path / "d", steps=4))
+    assert const.loss_last != straight.loss_last
+
+
 def test_an_interrupt_mid_epoch_resumes_as_if_it_never_happened(syn_ds, tmp_path,
                                                                   monkeypatch):
     straight = train(cfg(syn_ds, tmp_path / "a", steps=4))
@@ -202,6 +227,10 @@ def test_empty_selection(syn_ds, tmp_path):
 def test_bad_numbers_and_distributed_without_a_process_group(syn_ds, tmp_path):
     with pytest.raises(LocoDataError, match="tbptt must be positive"):
         cfg(syn_ds, tmp_path / "r", tbptt=0)
+    with pytest.raises(LocoDataError, match="lr_schedule must be one of constant, cosine"):
+        cfg(syn_ds, tmp_path / "r", lr_schedule="linear")
+    with pytest.raises(LocoDataError, match="lr_final"):
+        cfg(syn_ds, tmp_path / "r", lr_schedule="cosine", lr_final=1.0)
     with pytest.raises(LocoDataError, match="process group"):
         Trainer(cfg(syn_ds, tmp_path / "r", world_size=2, rank=1))
 
