@@ -61,10 +61,9 @@ class TrainConfig:
         warmup: epochs during which the state is reset after every update (E_w).
         lr: Adam learning rate (the paper's constant rate, or the start of the schedule).
         lr_schedule: ``"constant"`` (the paper) or ``"cosine"``: epoch e of ``steps`` trains at
-            ``lr_final + (lr - lr_final) * (1 + cos(pi * e / steps)) / 2``. The decay matters on
-            non-periodic data (the stair crawl): with a constant rate every epoch ends on
-            updates from the episodes' last chunks, and the weights follow them (see
-            docs/bc.md#learning-rate-schedule).
+            ``lr_final + (lr - lr_final) * (1 + cos(pi * e / steps)) / 2``. On the stair crawl's
+            non-periodic data it lowers the held-out action MSE; with a constant rate the
+            epoch-to-epoch MSE swings (docs/bc.md#learning-rate-schedule).
         lr_final: the cosine schedule's last rate.
         seed: sampling and initialisation seed.
         layout: observation layout name.
@@ -119,7 +118,7 @@ class TrainConfig:
         if self.lr_schedule not in LR_SCHEDULES:
             raise LocoDataError(f"train config: lr_schedule must be one of"
                                 f" {', '.join(LR_SCHEDULES)}, not {self.lr_schedule!r}")
-        if not 0.0 <= self.lr_final <= self.lr:
+        if self.lr_schedule == "cosine" and not 0.0 <= self.lr_final <= self.lr:
             raise LocoDataError("train config: lr_final must be in [0, lr]")
         if not 0.0 <= self.val_fraction < 1.0:
             raise LocoDataError("train config: val_fraction must be in [0, 1)")
@@ -134,8 +133,8 @@ class TrainConfig:
         if self.lr_schedule == "constant":
             return float(self.lr)
         frac = min(max(epoch / self.steps, 0.0), 1.0)
-        return float(self.lr_final + (self.lr - self.lr_final) * 0.5 * (1.0 + math.cos(math.pi
-                                                                                        * frac)))
+        decay = 0.5 * (1.0 + math.cos(math.pi * frac))
+        return float(self.lr_final + (self.lr - self.lr_final) * decay)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:

@@ -231,6 +231,7 @@ def test_bad_numbers_and_distributed_without_a_process_group(syn_ds, tmp_path):
         cfg(syn_ds, tmp_path / "r", lr_schedule="linear")
     with pytest.raises(LocoDataError, match="lr_final"):
         cfg(syn_ds, tmp_path / "r", lr_schedule="cosine", lr_final=1.0)
+    assert cfg(syn_ds, tmp_path / "r", lr=1e-6).lr_at(0) == 1e-6  # lr_final unused: no check
     with pytest.raises(LocoDataError, match="process group"):
         Trainer(cfg(syn_ds, tmp_path / "r", world_size=2, rank=1))
 
