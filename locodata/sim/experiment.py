@@ -262,6 +262,19 @@ def training_layout(scale: Scale, ds: Any) -> tuple[str, str]:
     return scale.layout, ""
 
 
+def stage_config(cfg: Any) -> dict[str, Any]:
+    """The training options a finished run is reused for (``run-K/stage.json``).
+
+    Paths, threads and logging intervals do not change what is computed; neither do the
+    schedule fields under the constant rate (so runs made before the schedule existed keep
+    their key)."""
+    config = {k: v for k, v in asdict(cfg).items()
+              if k not in ("data", "out", "threads", "save_every", "log_every")}
+    if config.get("lr_schedule") == "constant":
+        config.pop("lr_schedule"), config.pop("lr_final")
+    return config
+
+
 def train_setting(setting: str, data: Path, root: Path, scale: Scale, *, seed: int,
                   reporter: Reporter, threads: int | None = None) -> Path:
     """Train (or resume, or reuse) the policy of one setting."""
@@ -278,9 +291,7 @@ def train_setting(setting: str, data: Path, root: Path, scale: Scale, *, seed: i
                       model=dict(scale.model), seed=seed, threads=threads,
                       save_every=max(1, scale.train_steps // 4),
                       log_every=max(1, min(10, scale.train_steps // 4)))
-    inputs = {"stage": "train", "data": data_fingerprint(data),
-              "config": {k: v for k, v in asdict(cfg).items()
-                         if k not in ("data", "out", "threads", "save_every", "log_every")}}
+    inputs = {"stage": "train", "data": data_fingerprint(data), "config": stage_config(cfg)}
     key = stage_key(**inputs)
     check_stage(run, key, f"a training run of setting {setting}")
     if (run / "report.json").exists():

@@ -58,3 +58,17 @@ def test_a_rerun_with_another_protocol_is_refused_at_the_evaluation(finished):
     with pytest.raises(StageMismatchError, match=r"eval-demo: an evaluation of setting demo"):
         run_pipeline([DEMO_SETTING], _scale(eval_episodes=2), finished, workers=0,
                      plots=False, reporter=_Log())
+
+
+def test_the_training_stage_key_ignores_the_schedule_under_the_constant_rate():
+    pytest.importorskip("torch")
+    from locodata.bc.train import TrainConfig
+
+    from locodata.sim.experiment import stage_config
+
+    constant = stage_config(TrainConfig(data="d", out="o", threads=1))
+    # the keys of runs made before the schedule existed: no schedule fields, no paths/threads
+    assert "lr_schedule" not in constant and "lr_final" not in constant
+    assert not {"data", "out", "threads", "save_every", "log_every"} & set(constant)
+    cosine = stage_config(TrainConfig(data="d", out="o", lr_schedule="cosine"))
+    assert cosine["lr_schedule"] == "cosine" and cosine["lr_final"] == 1e-5
