@@ -18,11 +18,9 @@ Example:
 from __future__ import annotations
 
 import copy
-import math
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -34,138 +32,10 @@ from locodata.bc.epoch import EpochBatch, train_on_batch
 from locodata.bc.evaluate import action_mse, mean_action_mse
 from locodata.bc.loss import AdaptiveLoss
 from locodata.bc.model import ChunkState, GroqLoco, GroqLocoConfig
+from locodata.bc.train_config import FIXED_ON_RESUME, TrainConfig, TrainReport
 
 from locodata.errors import LocoDataError, SelectionError
 from locodata.stats import CONSTANT_STD
-
-LR_SCHEDULES = ("constant", "cosine")
-
-# changing these on --resume would make the run something else
-FIXED_ON_RESUME = ("data", "batch", "window", "tbptt", "warmup", "lr", "lr_schedule", "lr_final",
-                   "seed", "layout",
-                   "robot_encoding", "delta", "model", "robot", "terrain", "skill", "success",
-                   "val_fraction", "world_size")
-
-
-@dataclass
-class TrainConfig:
-    """Everything a training run depends on (stored as ``config.json["train"]``).
-
-    Attributes:
-        data: dataset directory or URL.
-        out: the run directory to write.
-        steps: epochs to train (one epoch = one sampled batch, as in the paper).
-        batch: episodes per batch (B).
-        window: attention window W for both histories.
-        tbptt: steps per update and BPTT truncation (T_u).
-        warmup: epochs during which the state is reset after every update (E_w).
-        lr: Adam learning rate (the paper's constant rate, or the start of the schedule).
-        lr_schedule: ``"constant"`` (the paper) or ``"cosine"``: epoch e of ``steps`` trains at
-            ``lr_final + (lr - lr_final) * (1 + cos(pi * e / steps)) / 2``. On the stair crawl's
-            non-periodic data it lowers the held-out action MSE; with a constant rate the
-            epoch-to-epoch MSE swings (docs/bc.md#learning-rate-schedule).
-        lr_final: the cosine schedule's last rate.
-        seed: sampling and initialisation seed.
-        layout: observation layout name.
-        robot_encoding: append the robot encoding (appendix-B ablation; layout ``groq57_robot``).
-        delta: adaptive-loss δ.
-        model: model overrides (``emb_dim``, ``heads``, ``gru_hidden``, ``mlp_hidden``, ...).
-        robot, terrain, skill, success: train on this selection of the dataset only.
-        val_fraction: hold out this fraction of episodes; the report gives their action MSE.
-        save_every: epochs between checkpoints.
-        log_every: epochs between metric lines.
-        threads: torch CPU threads (None: torch's default).
-        rank, world_size: this process's share of the episodes in a distributed job; with
-            ``world_size > 1`` a ``torch.distributed`` process group must be initialised,
-            ``batch`` is split over the ranks and gradients are averaged over them weighted by
-            frames (see :mod:`locodata.bc.distributed`).
-        device: where the model trains (``cpu``, ``cuda:N``).
-    """
-
-    data: str
-    out: str
-    steps: int = 1000
-    batch: int = 400
-    window: int = 100
-    tbptt: int = 20
-    warmup: int = 50
-    lr: float = 1e-3
-    lr_schedule: str = "constant"
-    lr_final: float = 1e-5
-    seed: int = 0
-    layout: str = "groq57"
-    robot_encoding: bool = False
-    delta: float = 0.5
-    model: dict[str, Any] = field(default_factory=dict)
-    robot: str | None = None
-    terrain: str | None = None
-    skill: str | None = None
-    success: bool | None = None
-    val_fraction: float = 0.0
-    save_every: int = 50
-    log_every: int = 10
-    threads: int | None = None
-    rank: int = 0
-    world_size: int = 1
-    device: str = "cpu"
-
-    def __post_init__(self) -> None:
-        for name in ("steps", "batch", "window", "tbptt", "save_every", "log_every"):
-            if int(getattr(self, name)) <= 0:
-                raise LocoDataError(f"train config: {name} must be positive")
-        if self.warmup < 0:
-            raise LocoDataError("train config: warmup must be >= 0")
-        if self.lr_schedule not in LR_SCHEDULES:
-            raise LocoDataError(f"train config: lr_schedule must be one of"
-                                f" {', '.join(LR_SCHEDULES)}, not {self.lr_schedule!r}")
-        if self.lr_schedule == "cosine" and not 0.0 <= self.lr_final <= self.lr:
-            raise LocoDataError("train config: lr_final must be in [0, lr]")
-        if not 0.0 <= self.val_fraction < 1.0:
-            raise LocoDataError("train config: val_fraction must be in [0, 1)")
-        if self.robot_encoding and self.layout == "groq57":
-            self.layout = "groq57_robot"
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    def lr_at(self, epoch: int) -> float:
-        """Learning rate of epoch ``epoch`` (0-based) under the schedule."""
-        if self.lr_schedule == "constant":
-            return float(self.lr)
-        frac = min(max(epoch / self.steps, 0.0), 1.0)
-        decay = 0.5 * (1.0 + math.cos(math.pi * frac))
-        return float(self.lr_final + (self.lr - self.lr_final) * decay)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
-        names = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in names})
-
-
-@dataclass
-class TrainReport:
-    """What :func:`train` returns (also written to ``RUN/report.json``)."""
-
-    run: str
-    epochs: int
-    updates: int
-    frames: int
-    seconds: float
-    frames_per_s: float
-    loss_first: float
-    loss_last: float
-    sigma: list[float]
-    action_names: list[str]
-    val_action_mse: float | None = None
-    val_baseline_mse: float | None = None
-    resumed_from: int = 0
-    #: observation columns that never vary in the training data (std at the floor): the policy
-    #: cannot respond to them, and the deployed step ignores them (see locodata.bc.step)
-    constant_inputs: list[str] = field(default_factory=list)
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
 
 ProgressFn = Callable[[dict[str, Any]], None]
 
