@@ -90,8 +90,8 @@ def train(
                                                " update [50]")] = None,
     lr: Annotated[float | None, typer.Option(help="Adam learning rate [1e-3]")] = None,
     lr_schedule: Annotated[str | None, typer.Option(
-        help="constant (the paper) or cosine (decays to --lr-final over --steps; better on"
-             " non-periodic data such as stairs) [constant]")] = None,
+        help="constant (the paper) or cosine (decays to --lr-final over --steps; a lower,"
+             " steadier held-out error on stair-crawl data) [constant]")] = None,
     lr_final: Annotated[float | None, typer.Option(help="cosine schedule's last rate [1e-5]")
                         ] = None,
     seed: Annotated[int | None, typer.Option(help="seed [0]")] = None,

@@ -271,7 +271,7 @@ def stage_config(cfg: Any) -> dict[str, Any]:
     config = {k: v for k, v in asdict(cfg).items()
               if k not in ("data", "out", "threads", "save_every", "log_every")}
     if config.get("lr_schedule") == "constant":
-        config.pop("lr_schedule"), config.pop("lr_final")
+        del config["lr_schedule"], config["lr_final"]
     return config
 
 
