@@ -98,3 +98,46 @@ def _accumulate(res: EpochResult, loss_fn: AdaptiveLoss, pred: Tensor, target: T
     res.loss_sum += float(loss.detach()) * n
     with torch.no_grad():
         res.mse_sum += float((((pred - target) ** 2).mean(-1) * mask).sum())
+
+
+def sample_windows(loader: Any, rng: np.random.Generator, *, windows: int, burn_in: int,
+                   tbptt: int) -> Any:
+    """``windows`` loader windows of ``burn_in + tbptt`` frames for window sampling.
+
+    The trained part (the last ``tbptt`` frames) starts at a uniformly drawn frame of a
+    uniformly drawn episode; a start inside the first ``burn_in`` frames is rounded down to a
+    multiple of ``tbptt``, so the episode's frame 0 falls on a chunk boundary of the burn-in
+    (frames before it are masked padding).
+    """
+    rows = rng.integers(0, len(loader.lengths), windows)
+    highs = np.maximum(loader.lengths[rows] - tbptt + 1, 1)
+    trained = rng.integers(0, highs).astype(np.int64)
+    early = trained < burn_in
+    trained[early] = trained[early] // tbptt * tbptt
+    return loader.windows_batch(rows, trained - burn_in, burn_in + tbptt)
+
+
+def train_on_windows(
+    model: GroqLoco,
+    loss_fn: AdaptiveLoss,
+    opt: torch.optim.Optimizer,
+    batch: EpochBatch,
+    *,
+    burn_in: int,
+    tbptt: int,
+) -> EpochResult:
+    """One update on a batch of :func:`sample_windows`: the first ``burn_in`` frames fill the
+    state without gradient (in chunks of ``tbptt``), the last ``tbptt`` frames are trained."""
+    res = EpochResult()
+    state = model.initial_state(batch.obs.shape[0], batch.obs.device)
+    with torch.no_grad():
+        for k in range(0, burn_in, tbptt):
+            sl = (slice(None), slice(k, k + tbptt))
+            _, state = model.forward_chunk(batch.obs[sl], state, batch.first[sl])
+    sl = (slice(None), slice(burn_in, burn_in + tbptt))
+    opt.zero_grad(set_to_none=True)
+    pred, _ = model.forward_chunk(batch.obs[sl], state.detach(), batch.first[sl])
+    _accumulate(res, loss_fn, pred, batch.action[sl], batch.mask[sl])
+    opt.step()
+    res.updates = 1
+    return res

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from locodata.bc import checkpoint as ck
 from locodata.bc import distributed as dd
-from locodata.bc.epoch import EpochBatch, train_on_batch
+from locodata.bc.epoch import EpochBatch, sample_windows, train_on_batch, train_on_windows
 from locodata.bc.evaluate import action_mse, mean_action_mse
 from locodata.bc.loss import AdaptiveLoss
 from locodata.bc.model import ChunkState, GroqLoco, GroqLocoConfig
@@ -244,7 +244,8 @@ class Trainer:
 
     # ---------------------------------------------------------------------------- training
     def train_epoch(self, batch: Any = None) -> dict[str, Any]:
-        """Sample one batch and train on it chunk by chunk; returns the epoch's metrics.
+        """Sample one batch and train on it (chunk by chunk, or one window update under
+        ``sampling="windows"``); returns the epoch's metrics.
 
         Args:
             batch: train on this loader ``Batch`` instead of sampling one (e.g.
@@ -252,23 +253,19 @@ class Trainer:
         """
         cfg = self.cfg
         t0 = time.perf_counter()
-        if batch is None:
-            batch = self.loader.sample(dd.epoch_rng(cfg.seed, self.epoch, cfg.rank))
-        batch = dd.batch_to(EpochBatch.from_loader(batch), self.device)
-        n_steps = int(batch.lengths.max())
-        if self.averager is not None:
-            n_steps = dd.all_reduce_max(n_steps, self.device)
-            self.averager.plan(batch, cfg.tbptt, n_steps)
-        warm = self.epoch < cfg.warmup
+        warm = cfg.sampling == "episodes" and self.epoch < cfg.warmup
         lr = cfg.lr_at(self.epoch)
         for group in self.opt.param_groups:
             group["lr"] = lr
-        res = train_on_batch(self.model, self.loss_fn, self.opt, batch, tbptt=cfg.tbptt,
-                             warm=warm, n_steps=n_steps, before_step=self.averager)
-        if self.averager is not None:  # metrics of the global batch, on every rank
-            res.loss_sum, res.mse_sum, total = dd.all_reduce_sum(
-                [res.loss_sum, res.mse_sum, res.frames], self.device)
-            res.frames = int(round(total))
+        rng = dd.epoch_rng(cfg.seed, self.epoch, cfg.rank)
+        if cfg.sampling == "windows":
+            windows = sample_windows(self.loader, rng, windows=cfg.batch, burn_in=cfg.burn_in,
+                                     tbptt=cfg.tbptt)
+            res = train_on_windows(self.model, self.loss_fn, self.opt,
+                                   dd.batch_to(EpochBatch.from_loader(windows), self.device),
+                                   burn_in=cfg.burn_in, tbptt=cfg.tbptt)
+        else:
+            res = self._train_episodes(self.loader.sample(rng) if batch is None else batch, warm)
         self.updates += res.updates
         frames = res.frames
         dt = time.perf_counter() - t0
@@ -284,6 +281,22 @@ class Trainer:
             "frames_per_s": frames / dt if dt > 0 else 0.0, "seconds": dt,
             "sigma": self.loss_fn.sigma.tolist(), "warmup": warm, "lr": lr,
         }
+
+    def _train_episodes(self, batch: Any, warm: bool) -> Any:
+        """The paper's epoch on a loader batch of whole episodes (all ranks together)."""
+        cfg = self.cfg
+        batch = dd.batch_to(EpochBatch.from_loader(batch), self.device)
+        n_steps = int(batch.lengths.max())
+        if self.averager is not None:
+            n_steps = dd.all_reduce_max(n_steps, self.device)
+            self.averager.plan(batch, cfg.tbptt, n_steps)
+        res = train_on_batch(self.model, self.loss_fn, self.opt, batch, tbptt=cfg.tbptt,
+                             warm=warm, n_steps=n_steps, before_step=self.averager)
+        if self.averager is not None:  # metrics of the global batch, on every rank
+            res.loss_sum, res.mse_sum, total = dd.all_reduce_sum(
+                [res.loss_sum, res.mse_sum, res.frames], self.device)
+            res.frames = int(round(total))
+        return res
 
     def fit(self, progress: ProgressFn | None = None) -> TrainReport:
         """Train up to ``cfg.steps`` epochs, checkpointing; returns the final report."""

@@ -13,10 +13,11 @@ from typing import Any
 from locodata.errors import LocoDataError
 
 LR_SCHEDULES = ("constant", "cosine")
+SAMPLINGS = ("episodes", "windows")
 
 # changing these on --resume would make the run something else
 FIXED_ON_RESUME = ("data", "batch", "window", "tbptt", "warmup", "lr", "lr_schedule", "lr_final",
-                   "seed", "layout",
+                   "sampling", "burn_in", "seed", "layout",
                    "robot_encoding", "delta", "model", "robot", "terrain", "skill", "success",
                    "val_fraction", "world_size")
 
@@ -39,6 +40,15 @@ class TrainConfig:
             non-periodic data it lowers the held-out action MSE; with a constant rate the
             epoch-to-epoch MSE swings (docs/bc.md#learning-rate-schedule).
         lr_final: the cosine schedule's last rate.
+        sampling: ``"episodes"`` (the paper: an epoch walks ``batch`` whole episodes forward in
+            chunks of ``tbptt``, an update per chunk) or ``"windows"``: an epoch is *one*
+            update on ``batch`` windows at random episodes and offsets, each ``burn_in`` frames
+            run without gradient to fill the histories and the GRU, then ``tbptt`` trained
+            frames. Updates are then nearly independent draws instead of a walk through time
+            (docs/bc.md#window-sampling). ``warmup`` does not apply (every window starts from an
+            empty state). One process only.
+        burn_in: frames before each window's trained part (default ``window``; a multiple of
+            ``tbptt``).
         seed: sampling and initialisation seed.
         layout: observation layout name.
         robot_encoding: append the robot encoding (appendix-B ablation; layout ``groq57_robot``).
@@ -66,6 +76,8 @@ class TrainConfig:
     lr: float = 1e-3
     lr_schedule: str = "constant"
     lr_final: float = 1e-5
+    sampling: str = "episodes"
+    burn_in: int | None = None
     seed: int = 0
     layout: str = "groq57"
     robot_encoding: bool = False
@@ -94,6 +106,18 @@ class TrainConfig:
                                 f" {', '.join(LR_SCHEDULES)}, not {self.lr_schedule!r}")
         if self.lr_schedule == "cosine" and not 0.0 <= self.lr_final <= self.lr:
             raise LocoDataError("train config: lr_final must be in [0, lr]")
+        if self.sampling not in SAMPLINGS:
+            raise LocoDataError(f"train config: sampling must be one of {', '.join(SAMPLINGS)},"
+                                f" not {self.sampling!r}")
+        if self.sampling == "windows":
+            if self.burn_in is None:
+                self.burn_in = self.window
+            if self.burn_in < 0 or self.burn_in % self.tbptt:
+                raise LocoDataError(f"train config: burn_in ({self.burn_in}) must be a"
+                                    f" non-negative multiple of tbptt ({self.tbptt})")
+            if self.world_size > 1:
+                raise LocoDataError("train config: window sampling runs on one process"
+                                    " (world_size 1)")
         if not 0.0 <= self.val_fraction < 1.0:
             raise LocoDataError("train config: val_fraction must be in [0, 1)")
         if self.robot_encoding and self.layout == "groq57":

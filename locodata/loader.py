@@ -9,6 +9,10 @@ Three sampling modes:
   frames ``[kT, (k+1)T)`` of every lane, so a recurrent trainer carries its state from one
   batch to the next and resets it where ``is_first`` is true.
 
+For custom sampling, :meth:`Loader.episodes_batch` and :meth:`Loader.windows_batch` build a
+batch from chosen episodes (and window starts, which may lie before an episode's start to leave
+room for a recurrent model's burn-in; those frames are masked padding).
+
 Everything is deterministic given ``seed``; ``rank``/``world_size`` give each process of a
 distributed job a disjoint share of the episodes.
 
@@ -363,10 +367,16 @@ class Loader:
         return self._windows(rows, rng.integers(0, highs).astype(np.int64))
 
     def _windows(self, rows: np.ndarray, starts: np.ndarray) -> Batch:
-        T = self.window
-        t = np.arange(T)
-        frame = starts[:, None] + t[None, :]
-        valid = frame < self.lengths[rows][:, None]
+        return self.windows_batch(rows, starts, self.window)
+
+    def windows_batch(self, rows: np.ndarray, starts: np.ndarray, length: int) -> Batch:
+        """Windows of ``length`` frames: row ``i`` holds frames ``starts[i] ..`` of episode
+        ``rows[i]`` (a row of the selection). Frames outside the episode — past its end, or
+        before its start for a negative ``starts[i]`` (room for a recurrent model's burn-in) —
+        are masked padding; ``is_first`` marks the episode's frame 0 wherever it falls."""
+        rows = np.asarray(rows, np.int64)
+        frame = np.asarray(starts, np.int64)[:, None] + np.arange(int(length))[None, :]
+        valid = (frame >= 0) & (frame < self.lengths[rows][:, None])
         flat = np.where(valid, self.starts[rows][:, None] + frame, -1)
         ep_row = np.broadcast_to(rows[:, None], flat.shape).copy()
         return self._batch(flat, frame, ep_row)

@@ -16,8 +16,8 @@ from locodata.cli.progress import stage_progress
 console = Console(stderr=True)
 
 # options whose value is taken from the stored run on --resume unless given
-_RESUMABLE = ("batch", "window", "tbptt", "warmup", "lr", "lr_schedule", "lr_final", "seed",
-              "layout", "val_fraction",
+_RESUMABLE = ("batch", "window", "tbptt", "warmup", "lr", "lr_schedule", "lr_final", "sampling",
+              "burn_in", "seed", "layout", "val_fraction",
               "robot", "terrain", "skill", "save_every", "log_every")
 
 
@@ -94,6 +94,12 @@ def train(
              " steadier held-out error on stair-crawl data) [constant]")] = None,
     lr_final: Annotated[float | None, typer.Option(help="cosine schedule's last rate [1e-5]")
                         ] = None,
+    sampling: Annotated[str | None, typer.Option(
+        help="episodes (the paper: walk whole episodes, an update per --tbptt chunk) or windows"
+             " (an epoch = one update on --batch random windows after --burn-in frames)"
+             " [episodes]")] = None,
+    burn_in: Annotated[int | None, typer.Option(
+        help="windows: frames run without gradient before the trained ones [--window]")] = None,
     seed: Annotated[int | None, typer.Option(help="seed [0]")] = None,
     robot_encoding: Annotated[bool, typer.Option(
         "--robot-encoding", help="append the robot encoding (appendix-B ablation)")] = False,
@@ -125,7 +131,8 @@ def train(
 
     given = {k: v for k, v in {
         "batch": batch, "window": window, "tbptt": tbptt, "warmup": warmup, "lr": lr,
-        "lr_schedule": lr_schedule, "lr_final": lr_final,
+        "lr_schedule": lr_schedule, "lr_final": lr_final, "sampling": sampling,
+        "burn_in": burn_in,
         "seed": seed, "layout": layout, "robot": robot, "terrain": terrain, "skill": skill,
         "val_fraction": val_fraction, "save_every": save_every, "log_every": log_every,
     }.items() if v is not None}

@@ -266,12 +266,14 @@ def stage_config(cfg: Any) -> dict[str, Any]:
     """The training options a finished run is reused for (``run-K/stage.json``).
 
     Paths, threads and logging intervals do not change what is computed; neither do the
-    schedule fields under the constant rate (so runs made before the schedule existed keep
-    their key)."""
+    schedule fields under the constant rate, nor the window fields under episode sampling (so
+    runs made before those options existed keep their key)."""
     config = {k: v for k, v in asdict(cfg).items()
               if k not in ("data", "out", "threads", "save_every", "log_every")}
     if config.get("lr_schedule") == "constant":
         del config["lr_schedule"], config["lr_final"]
+    if config.get("sampling") == "episodes":
+        del config["sampling"], config["burn_in"]
     return config
 
 

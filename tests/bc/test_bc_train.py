@@ -283,3 +283,89 @@ def test_training_epoch_equals_the_step_by_step_procedure(syn_ds, warm):
     assert fast.loss_sum == pytest.approx(ref.loss_sum, rel=1e-5)
     for (name, a), b in zip(model.named_parameters(), twins[0].parameters(), strict=True):
         assert torch.allclose(a, b, atol=1e-5), name
+
+
+def test_window_sampling_one_update_per_epoch_resumes_exactly(syn_ds, tmp_path):
+    kw = dict(sampling="windows", burn_in=20, batch=6, save_every=3)
+    straight = train(cfg(syn_ds, tmp_path / "a", steps=6, **kw))
+    assert straight.updates == 6 and straight.frames <= 6 * 6 * 20
+    lines = [json.loads(x) for x in (tmp_path / "a" / ck.METRICS_NAME).read_text().splitlines()]
+    assert [m["updates"] for m in lines] == [1, 2, 3, 4, 5, 6]
+    assert not any(m["warmup"] for m in lines)  # every window starts from an empty state
+    train(cfg(syn_ds, tmp_path / "b", steps=3, **kw))
+    resumed = train(cfg(syn_ds, tmp_path / "b", steps=6, **kw), resume=True)
+    assert resumed.updates == 6 and resumed.frames == straight.frames
+    wa, _ = ck.load_tensors(tmp_path / "a" / ck.WEIGHTS_NAME)
+    wb, _ = ck.load_tensors(tmp_path / "b" / ck.WEIGHTS_NAME)
+    for name in wa:
+        assert torch.equal(wa[name], wb[name]), name
+    with pytest.raises(LocoDataError, match="different sampling"):
+        Trainer(cfg(syn_ds, tmp_path / "b", steps=8, batch=6), resume=True)
+    stored = json.loads((tmp_path / "a" / "config.json").read_text())["train"]
+    assert stored["sampling"] == "windows" and stored["burn_in"] == 20
+
+
+def test_window_sampling_learns(syn_ds, tmp_path):
+    rep = train(cfg(syn_ds, tmp_path / "r", steps=150, batch=16, sampling="windows",
+                    burn_in=20, val_fraction=0.25, lr_schedule="cosine"))
+    assert rep.loss_last < rep.loss_first
+    assert rep.val_action_mse < 0.5 * rep.val_baseline_mse
+
+
+def test_window_sampling_config_errors(syn_ds, tmp_path):
+    assert cfg(syn_ds, tmp_path / "r", sampling="windows", window=40).burn_in == 40
+    with pytest.raises(LocoDataError, match="multiple of tbptt"):
+        cfg(syn_ds, tmp_path / "r", sampling="windows", burn_in=30)
+    with pytest.raises(LocoDataError, match="one process"):
+        cfg(syn_ds, tmp_path / "r", sampling="windows", world_size=2)
+    with pytest.raises(LocoDataError, match="sampling must be one of episodes, windows"):
+        cfg(syn_ds, tmp_path / "r", sampling="chunks")
+
+
+def test_sampled_windows_cover_episodes_and_align_their_starts(syn_ds):
+    from locodata.bc.epoch import sample_windows
+
+    loader = locodata.Loader(syn_ds, layout="groq57", batch_size=8, mode="episodes",
+                             normalize=True)
+    batch = sample_windows(loader, np.random.default_rng(0), windows=400, burn_in=40, tbptt=20)
+    assert batch.obs.shape[1] == 60
+    again = sample_windows(loader, np.random.default_rng(0), windows=400, burn_in=40, tbptt=20)
+    assert np.array_equal(batch.obs, again.obs)  # deterministic given the generator
+    trained = batch.frame_index[:, 40]
+    assert (batch.mask[:, 40]).all()  # the trained part starts inside its episode
+    early = trained < 40
+    assert early.any() and (trained[early] % 20 == 0).all()
+    firsts = np.nonzero(batch.is_first)[1]
+    assert (firsts % 20 == 0).all()  # an episode start falls on a chunk boundary
+
+
+def test_a_window_at_an_episode_start_trains_on_the_whole_episode_outputs(syn_ds):
+    from locodata.bc.epoch import EpochBatch, train_on_windows
+    from locodata.bc.loss import AdaptiveLoss
+    from locodata.bc.model import GroqLoco, GroqLocoConfig
+
+    torch.manual_seed(0)
+    loader = locodata.Loader(syn_ds, layout="groq57", batch_size=8, mode="episodes",
+                             normalize=True)
+    model = GroqLoco(GroqLocoConfig(obs_dim=57, action_dim=12, window=30, **SMALL_MODEL))
+    rows = np.array([0, 1, 2])
+    whole = loader.episodes_batch(rows)
+    with torch.no_grad():
+        full = model(torch.from_numpy(whole.obs), torch.from_numpy(whole.is_first), chunk=20)
+    windows = EpochBatch.from_loader(loader.windows_batch(rows, np.full(3, -40), 60))
+    captured = {}
+    forward = model.forward_chunk
+
+    def spy(obs, state, reset=None):
+        out = forward(obs, state, reset)
+        captured["pred"] = out[0]
+        return out
+
+    model.forward_chunk = spy
+    loss_fn = AdaptiveLoss(12, 0.5)
+    opt = torch.optim.SGD(model.parameters(), lr=0.0)
+    res = train_on_windows(model, loss_fn, opt, windows, burn_in=40, tbptt=20)
+    assert res.updates == 1
+    order = np.argsort(-loader.windows_batch(rows, np.full(3, -40), 60).lengths, kind="stable")
+    np.testing.assert_allclose(captured["pred"].detach().numpy(), full[order, :20].numpy(),
+                               atol=1e-5)

@@ -136,6 +136,23 @@ def test_windows_mode_epoch(tagged, raw, window):
     assert_exactly_once(seen, tagged)
 
 
+def test_windows_batch_may_start_before_the_episode(tagged, raw):
+    loader = tagged.loader(layout=TAGGED, batch_size=4, mode="episodes")
+    lengths = loader.lengths
+    rows = np.array([4, 4, 5, 0])  # 17, 17, 40 and 1 frames
+    starts = np.array([-3, 10, 30, -2])
+    batch = loader.windows_batch(rows, starts, 12)
+    check_batch(loader, batch, raw)  # padding zeroed, every valid frame exact
+    ep, fr = decode(batch)
+    for b, (r, s0) in enumerate(zip(rows, starts, strict=True)):
+        frames = s0 + np.arange(12)
+        inside = (frames >= 0) & (frames < lengths[r])
+        assert (batch.mask[b] == inside).all()
+        assert (fr[b][inside] == frames[inside]).all()
+        assert batch.is_first[b].tolist() == (frames == 0).tolist()
+    assert batch.is_first[0, 3] and batch.is_first[3, 2] and not batch.is_first[1].any()
+
+
 @pytest.mark.parametrize("batch_size, window", [(3, 5), (4, 16), (15, 2), (40, 9)])
 def test_chunks_mode_epoch_is_continuous_per_lane(tagged, raw, batch_size, window):
     loader = tagged.loader(layout=TAGGED, batch_size=batch_size, mode="chunks", window=window,

@@ -68,7 +68,9 @@ def test_the_training_stage_key_ignores_the_schedule_under_the_constant_rate():
 
     constant = stage_config(TrainConfig(data="d", out="o", threads=1))
     # the keys of runs made before the schedule existed: no schedule fields, no paths/threads
-    assert "lr_schedule" not in constant and "lr_final" not in constant
+    assert not {"lr_schedule", "lr_final", "sampling", "burn_in"} & set(constant)
     assert not {"data", "out", "threads", "save_every", "log_every"} & set(constant)
     cosine = stage_config(TrainConfig(data="d", out="o", lr_schedule="cosine"))
     assert cosine["lr_schedule"] == "cosine" and cosine["lr_final"] == 1e-5
+    windows = stage_config(TrainConfig(data="d", out="o", sampling="windows"))
+    assert windows["sampling"] == "windows" and windows["burn_in"] == 100
