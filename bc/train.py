@@ -259,6 +259,9 @@ class Trainer:
             group["lr"] = lr
         rng = dd.epoch_rng(cfg.seed, self.epoch, cfg.rank)
         if cfg.sampling == "windows":
+            if batch is not None:
+                raise LocoDataError("train_epoch(batch=...) replays episode batches; this run"
+                                    " samples windows")
             windows = sample_windows(self.loader, rng, windows=cfg.batch, burn_in=cfg.burn_in,
                                      tbptt=cfg.tbptt)
             res = train_on_windows(self.model, self.loss_fn, self.opt,

@@ -320,6 +320,9 @@ def test_window_sampling_config_errors(syn_ds, tmp_path):
         cfg(syn_ds, tmp_path / "r", sampling="windows", world_size=2)
     with pytest.raises(LocoDataError, match="sampling must be one of episodes, windows"):
         cfg(syn_ds, tmp_path / "r", sampling="chunks")
+    trainer = Trainer(cfg(syn_ds, tmp_path / "w", sampling="windows", burn_in=20))
+    with pytest.raises(LocoDataError, match="samples windows"):
+        trainer.train_epoch(batch=trainer.loader.sample())
 
 
 def test_sampled_windows_cover_episodes_and_align_their_starts(syn_ds):
