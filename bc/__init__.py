@@ -6,6 +6,7 @@
 - :class:`TrainConfig`, :func:`train`: the paper's training procedure; writes a run directory.
 - :class:`Policy`: ``Policy.load(RUN)`` -> ``reset()`` / ``step(obs_raw) -> action``.
 - :func:`export_onnx`: a single-step ONNX graph with explicit state.
+- :func:`export_native`: the weights of the compiled (numba) step, ``backend="numba"``.
 
 Example:
     >>> from locodata.bc import Policy, TrainConfig, train        # doctest: +SKIP
@@ -22,6 +23,7 @@ require("torch", "bc")
 
 from locodata.bc.export import OnnxRunner, export_onnx  # noqa: E402
 from locodata.bc.loss import AdaptiveLoss  # noqa: E402
+from locodata.bc.native import NativeRunner, export_native  # noqa: E402
 from locodata.bc.model import ChunkState, GroqLoco, GroqLocoConfig  # noqa: E402
 from locodata.bc.policy import ObservationBuilder, Policy, load_model  # noqa: E402
 from locodata.bc.reference import ReferenceRunner  # noqa: E402
@@ -33,6 +35,7 @@ __all__ = [
     "ChunkState",
     "GroqLoco",
     "GroqLocoConfig",
+    "NativeRunner",
     "ObservationBuilder",
     "OnnxRunner",
     "Policy",
@@ -41,6 +44,7 @@ __all__ = [
     "TrainConfig",
     "TrainReport",
     "Trainer",
+    "export_native",
     "export_onnx",
     "load_model",
     "train",

@@ -2,7 +2,7 @@
 
 Example (driving an environment at 50 Hz)::
 
-    policy = Policy.load("runs/a")                 # or backend="onnx" after `locodata export`
+    policy = Policy.load("runs/a")    # or backend="onnx" / "numba" after `locodata export`
     policy.reset()
     obs = env.reset()
     while True:
@@ -36,7 +36,7 @@ from locodata.errors import LocoDataError
 from locodata.layouts import ROBOT_ENCODING, Layout
 from locodata.models import RobotSpec
 
-BACKENDS = ("torch", "onnx")
+BACKENDS = ("torch", "onnx", "numba")
 
 
 class ObservationBuilder:
@@ -205,8 +205,10 @@ class Policy:
 
         Args:
             run: the run directory written by ``locodata train``.
-            backend: ``torch`` (eager) or ``onnx`` (onnxruntime on ``RUN/policy.onnx``; run
-                ``locodata export RUN --onnx`` first).
+            backend: ``torch`` (eager), ``onnx`` (onnxruntime on ``RUN/policy.onnx``; run
+                ``locodata export RUN --onnx`` first) or ``numba`` (the compiled step in
+                ``RUN/policy_native.npz``, one thread, no torch needed; run
+                ``locodata export RUN --native`` first).
             num_envs: N, the leading dimension of batched inputs.
             robot: robot id or spec, needed only by layouts with a robot encoding or
                 default-relative joints.
@@ -214,7 +216,7 @@ class Policy:
                 gives the onnxruntime session one thread (best for batch-1 control).
         """
         if backend not in BACKENDS:
-            raise LocoDataError(f"unknown backend '{backend}' (torch, onnx)")
+            raise LocoDataError(f"unknown backend '{backend}' ({', '.join(BACKENDS)})")
         if num_envs <= 0:
             raise LocoDataError("num_envs must be positive")
         path = ck.check_run_dir(run)
@@ -225,6 +227,11 @@ class Policy:
         builder = ObservationBuilder(layout, widths, spec, num_envs)
         if backend == "torch":
             runner: Any = _TorchRunner(path, num_envs, threads)
+        elif backend == "numba":
+            from locodata.bc.native import NATIVE_NAME, NativeRunner, check_native_current
+
+            runner = NativeRunner(path / NATIVE_NAME, num_envs)
+            check_native_current(path, runner.meta)
         else:
             from locodata.bc.export import OnnxRunner, check_export_current
 

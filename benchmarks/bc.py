@@ -7,8 +7,9 @@ Measures, each against a baseline run in the same process:
    dataset with ragged episodes; and the same for one dense chunk (every row active, full
    W-history), the steady state of long episodes;
 2. policy step latency, single thread, batch 1: onnxruntime on the exported graph (through the
-   pre-bound :class:`OnnxRunner`, and through a plain ``session.run``) against torch eager on the
-   same step module, plus the full ``Policy.step(dict)`` of both backends;
+   pre-bound :class:`OnnxRunner`, and through a plain ``session.run``) and the compiled numba
+   step (:class:`NativeRunner`) against torch eager on the same step module, plus the full
+   ``Policy.step(dict)`` of the three backends;
 3. learning: a paper-default model trained on a synthetic dataset with structure; held-out action
    MSE against the mean-action baseline.
 
@@ -19,7 +20,7 @@ Run:  python benchmarks/bc.py            (about 3-5 minutes on a 2-core x86 box)
       python benchmarks/bc.py --quick    (smaller everything, well under a minute)
 
 The last line printed is a JSON object with ``train_frames_per_s``, ``reference_frames_per_s``,
-``speedup``, ``step_us_onnx``, ``step_us_torch`` and the other numbers.
+``speedup``, ``step_us_onnx``, ``step_us_torch``, ``step_us_numba`` and the other numbers.
 """
 
 from __future__ import annotations
@@ -40,6 +41,8 @@ from locodata.bc import (
     Policy,
     PolicyStep,
     TrainConfig,
+    NativeRunner,
+    export_native,
     export_onnx,
     load_model,
     train,
@@ -139,6 +142,7 @@ def bench_latency(run: Path, steps: int, repeats: int) -> dict:
     """Single-thread, batch-1 step latency of the exported graph and of torch eager."""
     torch.set_num_threads(1)
     export_onnx(run)
+    native_path = export_native(run)
     model, _, mean, std = load_model(run)
     step = PolicyStep(model, mean, std).eval()
     vec = mean[None].clone()
@@ -166,10 +170,12 @@ def bench_latency(run: Path, steps: int, repeats: int) -> dict:
     out = {"step_us_torch": _per_step_us(torch_step, steps, repeats),
            "step_us_onnx": _per_step_us(lambda: ort.step(vec_np), steps, repeats),
            "step_us_onnx_session_run": _per_step_us(plain_step, steps, repeats)}
+    native = NativeRunner(native_path, num_envs=1)
+    out["step_us_numba"] = _per_step_us(lambda: native.step(vec_np), steps, repeats)
     ds_obs = {k: np.zeros(w, np.float32) for k, w in
               (("joint_pos", 12), ("joint_vel", 12), ("projected_gravity", 3),
                ("base_ang_vel", 3), ("command", 3))}
-    for backend in ("torch", "onnx"):
+    for backend in ("torch", "onnx", "numba"):
         policy = Policy.load(run, backend=backend, threads=1)
         policy.reset()
         out[f"policy_step_us_{backend}"] = _per_step_us(lambda p=policy: p.step(ds_obs), steps,
@@ -256,8 +262,9 @@ def main() -> None:
         res.update(bench_latency(tmp / "run", steps=200 if q else 1000, repeats=3 if q else 7))
         print(f"latency   onnxruntime {res['step_us_onnx']:.0f} us (plain session.run "
               f"{res['step_us_onnx_session_run']:.0f} us)   torch eager "
-              f"{res['step_us_torch']:.0f} us   Policy.step(dict): onnx "
-              f"{res['policy_step_us_onnx']:.0f} us, torch {res['policy_step_us_torch']:.0f} us"
+              f"{res['step_us_torch']:.0f} us   compiled (numba) {res['step_us_numba']:.0f} us"
+              f"   Policy.step(dict): onnx {res['policy_step_us_onnx']:.0f} us, numba "
+              f"{res['policy_step_us_numba']:.0f} us, torch {res['policy_step_us_torch']:.0f} us"
               f"   (machine scale: one torch scalar op {res['torch_scalar_op_us']:.1f} us, an"
               f" onnxruntime call copying the same inputs {res['onnx_identity_call_us']:.0f} us)",
               flush=True)

@@ -1,4 +1,4 @@
-"""``locodata train`` (GRoQ-LoCO behaviour cloning) and ``locodata export RUN --onnx``."""
+"""``locodata train`` (GRoQ-LoCO behaviour cloning) and ``locodata export RUN --onnx|--native``."""
 
 from __future__ import annotations
 
@@ -168,15 +168,25 @@ def train(
 def export(
     run: Annotated[Path, typer.Argument(help="training run directory")],
     onnx: Annotated[bool, typer.Option("--onnx", help="write a single-step ONNX graph")] = False,
-    output: Annotated[Path | None, typer.Option("--output", "-o",
-                                                help="file to write [RUN/policy.onnx]")] = None,
+    native: Annotated[bool, typer.Option(
+        "--native", help="write the compiled (numba) step's weights")] = False,
+    output: Annotated[Path | None, typer.Option(
+        "--output", "-o", help="file to write [RUN/policy.onnx, RUN/policy_native.npz]; with"
+        " one format only")] = None,
 ) -> None:
-    """Export a trained policy for deployment (``--onnx``: state-in, state-out step graph)."""
+    """Export a trained policy for deployment (``--onnx``: state-in, state-out step graph;
+    ``--native``: weights for ``Policy.load(RUN, backend="numba")``)."""
     from locodata.errors import LocoDataError
 
-    if not onnx:
-        raise LocoDataError("choose an export format: --onnx")
-    from locodata.bc.export import export_onnx
+    if not (onnx or native):
+        raise LocoDataError("choose an export format: --onnx, --native (or both)")
+    if onnx and native and output is not None:
+        raise LocoDataError("--output names one file: export one format at a time with it")
+    if onnx:
+        from locodata.bc.export import export_onnx
 
-    path = export_onnx(run, output)
-    typer.echo(f"wrote {path} (checked against torch)")
+        typer.echo(f"wrote {export_onnx(run, output)} (checked against torch)")
+    if native:
+        from locodata.bc.native import export_native
+
+        typer.echo(f"wrote {export_native(run, output)} (checked against torch)")

@@ -30,9 +30,10 @@ def test_train_resume_and_export(syn_ds, tmp_path, capsys):
     assert rep["val_action_mse"] is not None  # the stored val split was kept on resume
     stored = json.loads((out / "config.json").read_text())["train"]
     assert stored["lr_schedule"] == "cosine"  # kept on resume without the flag
-    code, stdout, err = run(capsys, "export", str(out), "--onnx")
+    code, stdout, err = run(capsys, "export", str(out), "--onnx", "--native")
     assert code == 0, err
-    assert (out / "policy.onnx").exists() and "checked against torch" in stdout
+    assert (out / "policy.onnx").exists() and (out / "policy_native.npz").exists()
+    assert stdout.count("checked against torch") == 2
 
 
 def test_errors_are_one_line(syn_ds, tmp_path, capsys, trained_run):
@@ -48,7 +49,9 @@ def test_errors_are_one_line(syn_ds, tmp_path, capsys, trained_run):
         (["train", "--data", str(syn_ds.uri), "--out", str(tmp_path / "r"),
           "--lr-schedule", "linear"], "lr_schedule must be one of constant, cosine"),
         (["export", str(tmp_path), "--onnx"], "not a locodata training run"),
-        (["export", str(trained_run)], "--onnx"),
+        (["export", str(trained_run)], "--onnx, --native"),
+        (["export", str(trained_run), "--onnx", "--native", "-o", str(tmp_path / "x")],
+         "one format at a time"),
     ]
     for argv, message in cases:
         code, _, err = run(capsys, *argv)

@@ -1,0 +1,247 @@
+"""The compiled (numba) single step of a GRoQ-LoCO policy: the same algebra as
+:class:`~locodata.bc.step.PolicyStep`, one call for all environments, no allocation per step.
+
+The histories are ring buffers: step ``c`` of an episode (``count == c`` before it) writes its
+entry into slot ``c % W``; the entry of age ``a`` sits in slot ``(c - a) % W``, so nothing is
+shifted. Entries older than the episode are skipped (the graph's mask gives them weight 0).
+
+All weights live in one flat float32 vector ``params``; ``offs[k]`` is where array ``k`` of
+:data:`ARRAYS` (then the head's weight/bias pairs) starts. ``dims`` holds
+``D, E, G, W, heads_obs, heads_gru, n_head`` then each head layer's ``(n_in, n_out)``.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+#: the fixed arrays in ``params``, in order (the head's layers follow: ``w0, b0, w1, b1, ...``)
+ARRAYS = ("obs_shift", "w_enc", "b_enc", "ln_w", "ln_b", "ln_eps",
+          "oa_w_q", "oa_b_q", "oa_w_o", "oa_b_o", "oa_pe",
+          "w_gru_x", "b_gru_x", "w_gru_h", "b_gru_h",
+          "ga_w_q", "ga_b_q", "ga_w_o", "ga_b_o", "ga_pe")
+N_FIXED = len(ARRAYS)
+N_DIMS = 7
+# reassociation lets the dot products vectorise; the result differs from torch's by float32
+# rounding only (tested to 1e-5 over 500 steps)
+_FAST = {"reassoc", "contract", "nsz"}
+
+
+@numba.njit(cache=True, fastmath=_FAST, inline="always")
+def _gemv(x, w, b, out):
+    """``out = b + x @ w`` for ``w [n_in, n_out]`` (row-major: the inner loop is contiguous)."""
+    n_in, n_out = w.shape
+    for j in range(n_out):
+        out[j] = b[j]
+    for i in range(n_in):
+        xi = x[i]
+        for j in range(n_out):
+            out[j] += xi * w[i, j]
+
+
+@numba.njit(cache=True, fastmath=_FAST, inline="always")
+def _elu(x):
+    for j in range(x.shape[0]):
+        if x[j] <= 0:  # exp - 1 (not expm1, 3x slower here) is within 1e-7 of it
+            x[j] = np.exp(x[j]) - np.float32(1.0)
+
+
+@numba.njit(cache=True, fastmath=_FAST, inline="always")
+def _gather(hist, pe, slot, valid, full):
+    """``full[a] = hist[entry of age a] + PE(a)`` for the ``valid`` newest entries."""
+    W, d = hist.shape
+    for a in range(valid):
+        j = slot - a
+        if j < 0:
+            j += W
+        for k in range(d):
+            full[a, k] = hist[j, k] + pe[a, k]
+
+
+@numba.njit(cache=True, fastmath=_FAST, inline="always")
+def _scores(q, full, valid, p):
+    """``p[h, a] = q_h · full[a]``."""
+    d = full.shape[1]
+    for h in range(p.shape[0]):
+        qh = q[h * d:(h + 1) * d]
+        for a in range(valid):
+            s = np.float32(0.0)
+            for k in range(d):
+                s += qh[k] * full[a, k]
+            p[h, a] = s
+
+
+@numba.njit(cache=True, fastmath=_FAST, inline="always")
+def _softmax_rows(p, valid):
+    for h in range(p.shape[0]):
+        best = p[h, 0]
+        for a in range(1, valid):
+            best = max(best, p[h, a])
+        total = np.float32(0.0)
+        for a in range(valid):
+            p[h, a] = np.exp(p[h, a] - best)
+            total += p[h, a]
+        inv = np.float32(1.0) / total
+        for a in range(valid):
+            p[h, a] *= inv
+
+
+@numba.njit(cache=True, fastmath=_FAST, inline="always")
+def _weighted_sum(p, full, valid, u):
+    """``u_h = Σ_a p[h, a] full[a]``."""
+    d = full.shape[1]
+    for h in range(p.shape[0]):
+        uh = u[h * d:(h + 1) * d]
+        for k in range(d):
+            uh[k] = 0.0
+        for a in range(valid):
+            pa = p[h, a]
+            for k in range(d):
+                uh[k] += pa * full[a, k]
+
+
+@numba.njit(cache=True, fastmath=_FAST, inline="always")
+def _attend(x, hist, slot, valid, w_q, b_q, w_o, b_o, pe, q, full, p, u, out):
+    """Single-query attention of one block (``p [heads, W]``); ``x`` is already in
+    ``hist[slot]``."""
+    _gemv(x, w_q, b_q, q)  # [heads * d]: the folded key-space queries
+    _gather(hist, pe, slot, valid, full)
+    _scores(q, full, valid, p)
+    _softmax_rows(p, valid)
+    _weighted_sum(p, full, valid, u)
+    _gemv(u, w_o, b_o, out)
+
+
+@numba.njit(cache=True, fastmath=_FAST, nogil=True)
+def step_kernel(obs, params, offs, dims, obs_hist, gru_hist, count, action, work):
+    """One step for every row of ``obs [N, D]``; updates the state in place, writes ``action``.
+
+    ``work`` is scratch space of at least :func:`work_size` floats.
+    """
+    D, E, G, W, heads_o, heads_g, n_head = dims[0], dims[1], dims[2], dims[3], dims[4], \
+        dims[5], dims[6]
+
+    def arr(k, size):
+        return params[offs[k]:offs[k] + size]
+
+    shift = arr(0, D)
+    w_enc = arr(1, D * E).reshape((D, E))
+    b_enc, ln_w, ln_b = arr(2, E), arr(3, E), arr(4, E)
+    ln_eps = params[offs[5]]
+    oa_w_q = arr(6, E * heads_o * E).reshape((E, heads_o * E))
+    oa_b_q = arr(7, heads_o * E)
+    oa_w_o = arr(8, heads_o * E * E).reshape((heads_o * E, E))
+    oa_b_o = arr(9, E)
+    oa_pe = arr(10, W * E).reshape((W, E))
+    X = 2 * E + G
+    w_gru_x = arr(11, 2 * E * 3 * G).reshape((2 * E, 3 * G))  # [e; h1] -> [r, z, n] (torch)
+    b_gru_x = arr(12, 3 * G)
+    w_gru_h = arr(13, G * 3 * G).reshape((G, 3 * G))  # h -> [r, z, n]
+    b_gru_h = arr(14, 3 * G)
+    ga_w_q = arr(15, G * heads_g * G).reshape((G, heads_g * G))
+    ga_b_q = arr(16, heads_g * G)
+    ga_w_o = arr(17, heads_g * G * G).reshape((heads_g * G, G))
+    ga_b_o = arr(18, G)
+    ga_pe = arr(19, W * G).reshape((W, G))
+
+    widest = max(E, G)
+    pos = 0
+    x0 = work[pos:pos + D]
+    pos += D
+    e = work[pos:pos + E]
+    pos += E
+    cat = work[pos:pos + X]  # [e; h1; h_prev], then the head's input [e; h; h2]
+    pos += X
+    gates_x = work[pos:pos + 3 * G]
+    pos += 3 * G
+    gates_h = work[pos:pos + 3 * G]
+    pos += 3 * G
+    q = work[pos:pos + heads_o * E + heads_g * G]
+    pos += heads_o * E + heads_g * G
+    full_o = work[pos:pos + W * E].reshape((W, E))  # the two blocks' entries + PE, by age
+    full_g = work[pos:pos + W * G].reshape((W, G))
+    pos += W * widest
+    p_o = work[pos:pos + heads_o * W].reshape((heads_o, W))
+    p_g = work[pos:pos + heads_g * W].reshape((heads_g, W))
+    pos += max(heads_o, heads_g) * W
+    u = work[pos:pos + heads_o * E + heads_g * G]
+    pos += heads_o * E + heads_g * G
+    h = work[pos:pos + G]
+    pos += G
+    h2 = work[pos:pos + G]
+    pos += G
+    head_x = work[pos:pos + 2 * E + 2 * G]
+    pos += 2 * E + 2 * G
+    ping = work[pos:]
+
+    for n in range(obs.shape[0]):
+        c = count[n]
+        slot = c % W
+        valid = min(c + 1, W)
+        # encoder: LayerNorm(ELU((obs - mean) @ (W / std) + b))
+        for i in range(D):
+            x0[i] = obs[n, i] - shift[i]
+        _gemv(x0, w_enc, b_enc, e)
+        _elu(e)
+        mean = np.float32(0.0)
+        for j in range(E):
+            mean += e[j]
+        mean /= E
+        var = np.float32(0.0)
+        for j in range(E):
+            var += (e[j] - mean) * (e[j] - mean)
+        var /= E
+        inv = np.float32(1.0) / np.sqrt(var + ln_eps)
+        for j in range(E):
+            e[j] = (e[j] - mean) * inv * ln_w[j] + ln_b[j]
+        hist_o = obs_hist[n]
+        for j in range(E):
+            hist_o[slot, j] = e[j]
+        # previous GRU state: the newest GRU-history entry (zero at the episode start)
+        hist_g = gru_hist[n]
+        prev = slot - 1 if slot > 0 else W - 1
+        for j in range(G):
+            cat[2 * E + j] = hist_g[prev, j] if c > 0 else np.float32(0.0)
+            cat[j] = e[j]
+        _attend(e, hist_o, slot, valid, oa_w_q, oa_b_q, oa_w_o, oa_b_o, oa_pe,
+                q[:heads_o * E], full_o, p_o, u[:heads_o * E], cat[E:2 * E])
+        _gemv(cat[:2 * E], w_gru_x, b_gru_x, gates_x)
+        _gemv(cat[2 * E:], w_gru_h, b_gru_h, gates_h)
+        for j in range(G):
+            r = np.float32(1.0) / (np.float32(1.0) + np.exp(-(gates_x[j] + gates_h[j])))
+            z = np.float32(1.0) / (np.float32(1.0) + np.exp(-(gates_x[G + j] + gates_h[G + j])))
+            nj = np.tanh(gates_x[2 * G + j] + r * gates_h[2 * G + j])
+            h[j] = nj + z * (cat[2 * E + j] - nj)
+            hist_g[slot, j] = h[j]
+        _attend(h, hist_g, slot, valid, ga_w_q, ga_b_q, ga_w_o, ga_b_o, ga_pe,
+                q[:heads_g * G], full_g, p_g, u[:heads_g * G], h2)
+        for j in range(E):
+            head_x[j] = e[j]
+        for j in range(G):
+            head_x[E + j] = h[j]
+            head_x[E + G + j] = h2[j]
+        # MLP head, ELU between layers; ping-pong halves of the scratch space
+        src = head_x[:E + 2 * G]
+        half = ping.shape[0] // 2
+        for layer in range(n_head):
+            n_in, n_out = dims[N_DIMS + 2 * layer], dims[N_DIMS + 2 * layer + 1]
+            k = N_FIXED + 2 * layer
+            w = params[offs[k]:offs[k] + n_in * n_out].reshape((n_in, n_out))
+            b = params[offs[k + 1]:offs[k + 1] + n_out]
+            if layer == n_head - 1:
+                _gemv(src, w, b, action[n])
+            else:
+                dst = ping[(layer % 2) * half:(layer % 2) * half + n_out]
+                _gemv(src, w, b, dst)
+                _elu(dst)
+                src = dst
+        count[n] = c + 1
+
+
+def work_size(dims: np.ndarray) -> int:
+    """Scratch floats :func:`step_kernel` needs for these ``dims``."""
+    D, E, G, W, heads_o, heads_g, n_head = (int(v) for v in dims[:N_DIMS])
+    widest_layer = max([int(dims[N_DIMS + 2 * i + 1]) for i in range(n_head)] + [1])
+    return (D + E + (2 * E + G) + 6 * G + 2 * (heads_o * E + heads_g * G) + W * max(E, G)
+            + max(heads_o, heads_g) * W
+            + 2 * G + 2 * E + 2 * G + 2 * widest_layer)
