@@ -23,8 +23,8 @@ require("torch", "bc")
 
 from locodata.bc.export import OnnxRunner, export_onnx  # noqa: E402
 from locodata.bc.loss import AdaptiveLoss  # noqa: E402
-from locodata.bc.native import NativeRunner, export_native  # noqa: E402
 from locodata.bc.model import ChunkState, GroqLoco, GroqLocoConfig  # noqa: E402
+from locodata.bc.native import NativeRunner, export_native  # noqa: E402
 from locodata.bc.policy import ObservationBuilder, Policy, load_model  # noqa: E402
 from locodata.bc.reference import ReferenceRunner  # noqa: E402
 from locodata.bc.step import PolicyStep  # noqa: E402
