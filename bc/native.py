@@ -29,25 +29,25 @@ NATIVE_NAME = "policy_native.npz"
 NATIVE_FORMAT = 1
 
 
-def step_arrays(step: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(params, offs, dims)`` of a :class:`~locodata.bc.step.PolicyStep` for the kernel."""
+def step_arrays(model: Any, step: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(params, offs, dims)`` for the kernel from a model and its
+    :class:`~locodata.bc.step.PolicyStep` (encoder, GRU and head are taken from the step, the
+    attention projections from the model)."""
+    import torch
+
     def np32(t) -> np.ndarray:
         return np.ascontiguousarray(t.detach().cpu().numpy(), np.float32)
 
-    oa, ga = step.obs_attention, step.gru_attention
-    fixed = {
-        "obs_shift": step.obs_shift, "w_enc": step.w_enc, "b_enc": step.b_enc,
-        "ln_w": step.ln_w, "ln_b": step.ln_b,
-        "oa_w_q": oa.w_q, "oa_b_q": oa.b_q, "oa_w_o": oa.w_o, "oa_b_o": oa.b_o,
-        "oa_pe": oa.pe_slots.flip(0),  # by age (the graph's slot i holds age W-1-i)
-        **_gru_parts(step),
-        "ga_w_q": ga.w_q, "ga_b_q": ga.b_q, "ga_w_o": ga.w_o, "ga_b_o": ga.b_o,
-        "ga_pe": ga.pe_slots.flip(0),
-    }
+    fixed = {"obs_shift": step.obs_shift, "w_enc": step.w_enc, "b_enc": step.b_enc,
+             "ln_w": step.ln_w, "ln_b": step.ln_b, **_gru_parts(step)}
+    with torch.no_grad():
+        for prefix, att, pe in (("oa", model.obs_attention, model.pe_obs),
+                                ("ga", model.gru_attention, model.pe_gru)):
+            fixed.update({f"{prefix}_{k}": v for k, v in _attention_parts(att, pe).items()})
     parts = [np.array([step.ln_eps], np.float32) if name == "ln_eps" else np32(fixed[name])
              for name in ARRAYS]
-    dims = [step.obs_shift.shape[0], step.emb_dim, step.gru_hidden, step.window, oa.heads,
-            ga.heads, len(step.head_w)]
+    dims = [step.obs_shift.shape[0], step.emb_dim, step.gru_hidden, step.window,
+            model.obs_attention.heads, model.gru_attention.heads, len(step.head_w)]
     for w, b in zip(step.head_w, step.head_b, strict=True):
         parts += [np32(w), np32(b)]
         dims += list(w.shape)
@@ -55,6 +55,21 @@ def step_arrays(step: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     offs = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
     params = np.concatenate([p.reshape(-1) for p in parts]).astype(np.float32)
     return params, offs, np.asarray(dims, np.int64)
+
+
+def _attention_parts(att: Any, pe: Any) -> dict[str, Any]:
+    """One block's projections, laid out for the kernel's ``x @ w`` products.
+
+    ``pe`` is indexed by age (row 0: the newest entry, whose PE the query bias takes).
+    """
+    nh, hd, d = att.heads, att.head_dim, att.dim
+    return {"w_q": att.q_proj.weight.T,
+            "b_q": att.q_proj.weight @ pe[0] + att.q_proj.bias,
+            "k": att.k_proj.weight.view(nh, hd, d) / hd ** 0.5,
+            "v": att.v_proj.weight.view(nh, hd, d).transpose(1, 2),
+            "w_o": att.out_proj.weight.T,
+            "b_o": att.out_proj.bias + att.out_proj.weight @ att.v_proj.bias,
+            "pe": pe}
 
 
 def _gru_parts(step: Any) -> dict[str, Any]:
@@ -93,7 +108,7 @@ def export_native(run: str | os.PathLike, path: str | os.PathLike | None = None,
     out = Path(path) if path is not None else run / NATIVE_NAME
     model, cfg, mean, std = load_model(run)
     step = PolicyStep(model, mean, std).eval()
-    params, offs, dims = step_arrays(step)
+    params, offs, dims = step_arrays(model, step)
     meta = {"format": NATIVE_FORMAT, "step_format": STEP_FORMAT,
             "weights_sha256": weights_digest(run), "layout": cfg["layout"],
             "obs_names": cfg.get("obs_names", []), "action_names": cfg["action_names"],

@@ -5,6 +5,10 @@ The histories are ring buffers: step ``c`` of an episode (``count == c`` before 
 entry into slot ``c % W``; the entry of age ``a`` sits in slot ``(c - a) % W``, so nothing is
 shifted. Entries older than the episode are skipped (the graph's mask gives them weight 0).
 
+Attention keeps the model's own projections (the query ``W_q`` then, per head, ``K_hᵀ``;
+per head ``V_h`` then ``W_o``) rather than :class:`PolicyStep`'s folded ``d x heads·d``
+products: at batch 1 without per-operation costs, half the weight bytes and multiply-adds win.
+
 All weights live in one flat float32 vector ``params``; ``offs[k]`` is where array ``k`` of
 :data:`ARRAYS` (then the head's weight/bias pairs) starts. ``dims`` holds
 ``D, E, G, W, heads_obs, heads_gru, n_head`` then each head layer's ``(n_in, n_out)``.
@@ -17,9 +21,9 @@ import numpy as np
 
 #: the fixed arrays in ``params``, in order (the head's layers follow: ``w0, b0, w1, b1, ...``)
 ARRAYS = ("obs_shift", "w_enc", "b_enc", "ln_w", "ln_b", "ln_eps",
-          "oa_w_q", "oa_b_q", "oa_w_o", "oa_b_o", "oa_pe",
+          "oa_w_q", "oa_b_q", "oa_k", "oa_v", "oa_w_o", "oa_b_o", "oa_pe",
           "w_gru_x", "b_gru_x", "w_gru_h", "b_gru_h",
-          "ga_w_q", "ga_b_q", "ga_w_o", "ga_b_o", "ga_pe")
+          "ga_w_q", "ga_b_q", "ga_k", "ga_v", "ga_w_o", "ga_b_o", "ga_pe")
 N_FIXED = len(ARRAYS)
 N_DIMS = 7
 # reassociation lets the dot products vectorise; the result differs from torch's by float32
@@ -30,9 +34,22 @@ _FAST = {"reassoc", "contract", "nsz"}
 @numba.njit(cache=True, fastmath=_FAST, inline="always")
 def _gemv(x, w, b, out):
     """``out = b + x @ w`` for ``w [n_in, n_out]`` (row-major: the inner loop is contiguous)."""
-    n_in, n_out = w.shape
-    for j in range(n_out):
+    for j in range(w.shape[1]):
         out[j] = b[j]
+    _add_xw(x, w, out)
+
+
+@numba.njit(cache=True, fastmath=_FAST, inline="always")
+def _matvec(x, w, out):
+    """``out = x @ w``."""
+    for j in range(w.shape[1]):
+        out[j] = 0.0
+    _add_xw(x, w, out)
+
+
+@numba.njit(cache=True, fastmath=_FAST, inline="always")
+def _add_xw(x, w, out):
+    n_in, n_out = w.shape
     for i in range(n_in):
         xi = x[i]
         for j in range(n_out):
@@ -101,15 +118,23 @@ def _weighted_sum(p, full, valid, u):
 
 
 @numba.njit(cache=True, fastmath=_FAST, inline="always")
-def _attend(x, hist, slot, valid, w_q, b_q, w_o, b_o, pe, q, full, p, u, out):
-    """Single-query attention of one block (``p [heads, W]``); ``x`` is already in
-    ``hist[slot]``."""
-    _gemv(x, w_q, b_q, q)  # [heads * d]: the folded key-space queries
+def _attend(x, hist, slot, valid, w_q, b_q, k, v, w_o, b_o, pe, small, q, full, p, u, out):
+    """Single-query attention of one block; ``x`` is already in ``hist[slot]``.
+
+    ``k [heads, hd, d]`` (scaled by 1/sqrt(hd)), ``v [heads, d, hd]``; scratch ``small`` holds
+    ``heads·hd`` floats, ``q`` and ``u`` ``heads·d``, ``p [heads, W]``.
+    """
+    heads, hd, d = k.shape
+    _gemv(x, w_q, b_q, small)  # per-head queries (PE(0) folded into b_q)
+    for h in range(heads):  # into key space: q_h · K_h (x_j + PE) = (K_hᵀ q_h) · (x_j + PE)
+        _matvec(small[h * hd:(h + 1) * hd], k[h], q[h * d:(h + 1) * d])
     _gather(hist, pe, slot, valid, full)
     _scores(q, full, valid, p)
     _softmax_rows(p, valid)
     _weighted_sum(p, full, valid, u)
-    _gemv(u, w_o, b_o, out)
+    for h in range(heads):  # values of the weighted sums (the value bias is folded into b_o)
+        _matvec(u[h * d:(h + 1) * d], v[h], small[h * hd:(h + 1) * hd])
+    _gemv(small, w_o, b_o, out)
 
 
 @numba.njit(cache=True, fastmath=_FAST, nogil=True)
@@ -128,21 +153,26 @@ def step_kernel(obs, params, offs, dims, obs_hist, gru_hist, count, action, work
     w_enc = arr(1, D * E).reshape((D, E))
     b_enc, ln_w, ln_b = arr(2, E), arr(3, E), arr(4, E)
     ln_eps = params[offs[5]]
-    oa_w_q = arr(6, E * heads_o * E).reshape((E, heads_o * E))
-    oa_b_q = arr(7, heads_o * E)
-    oa_w_o = arr(8, heads_o * E * E).reshape((heads_o * E, E))
-    oa_b_o = arr(9, E)
-    oa_pe = arr(10, W * E).reshape((W, E))
+    hd_o, hd_g = E // heads_o, G // heads_g
+    oa_w_q = arr(6, E * E).reshape((E, E))
+    oa_b_q = arr(7, E)
+    oa_k = arr(8, E * E).reshape((heads_o, hd_o, E))
+    oa_v = arr(9, E * E).reshape((heads_o, E, hd_o))
+    oa_w_o = arr(10, E * E).reshape((E, E))
+    oa_b_o = arr(11, E)
+    oa_pe = arr(12, W * E).reshape((W, E))
     X = 2 * E + G
-    w_gru_x = arr(11, 2 * E * 3 * G).reshape((2 * E, 3 * G))  # [e; h1] -> [r, z, n] (torch)
-    b_gru_x = arr(12, 3 * G)
-    w_gru_h = arr(13, G * 3 * G).reshape((G, 3 * G))  # h -> [r, z, n]
-    b_gru_h = arr(14, 3 * G)
-    ga_w_q = arr(15, G * heads_g * G).reshape((G, heads_g * G))
-    ga_b_q = arr(16, heads_g * G)
-    ga_w_o = arr(17, heads_g * G * G).reshape((heads_g * G, G))
-    ga_b_o = arr(18, G)
-    ga_pe = arr(19, W * G).reshape((W, G))
+    w_gru_x = arr(13, 2 * E * 3 * G).reshape((2 * E, 3 * G))  # [e; h1] -> [r, z, n] (torch)
+    b_gru_x = arr(14, 3 * G)
+    w_gru_h = arr(15, G * 3 * G).reshape((G, 3 * G))  # h -> [r, z, n]
+    b_gru_h = arr(16, 3 * G)
+    ga_w_q = arr(17, G * G).reshape((G, G))
+    ga_b_q = arr(18, G)
+    ga_k = arr(19, G * G).reshape((heads_g, hd_g, G))
+    ga_v = arr(20, G * G).reshape((heads_g, G, hd_g))
+    ga_w_o = arr(21, G * G).reshape((G, G))
+    ga_b_o = arr(22, G)
+    ga_pe = arr(23, W * G).reshape((W, G))
 
     widest = max(E, G)
     pos = 0
@@ -172,6 +202,8 @@ def step_kernel(obs, params, offs, dims, obs_hist, gru_hist, count, action, work
     pos += G
     head_x = work[pos:pos + 2 * E + 2 * G]
     pos += 2 * E + 2 * G
+    small = work[pos:pos + widest]
+    pos += widest
     ping = work[pos:]
 
     for n in range(obs.shape[0]):
@@ -203,8 +235,8 @@ def step_kernel(obs, params, offs, dims, obs_hist, gru_hist, count, action, work
         for j in range(G):
             cat[2 * E + j] = hist_g[prev, j] if c > 0 else np.float32(0.0)
             cat[j] = e[j]
-        _attend(e, hist_o, slot, valid, oa_w_q, oa_b_q, oa_w_o, oa_b_o, oa_pe,
-                q[:heads_o * E], full_o, p_o, u[:heads_o * E], cat[E:2 * E])
+        _attend(e, hist_o, slot, valid, oa_w_q, oa_b_q, oa_k, oa_v, oa_w_o, oa_b_o, oa_pe,
+                small[:E], q[:heads_o * E], full_o, p_o, u[:heads_o * E], cat[E:2 * E])
         _gemv(cat[:2 * E], w_gru_x, b_gru_x, gates_x)
         _gemv(cat[2 * E:], w_gru_h, b_gru_h, gates_h)
         for j in range(G):
@@ -213,8 +245,8 @@ def step_kernel(obs, params, offs, dims, obs_hist, gru_hist, count, action, work
             nj = np.tanh(gates_x[2 * G + j] + r * gates_h[2 * G + j])
             h[j] = nj + z * (cat[2 * E + j] - nj)
             hist_g[slot, j] = h[j]
-        _attend(h, hist_g, slot, valid, ga_w_q, ga_b_q, ga_w_o, ga_b_o, ga_pe,
-                q[:heads_g * G], full_g, p_g, u[:heads_g * G], h2)
+        _attend(h, hist_g, slot, valid, ga_w_q, ga_b_q, ga_k, ga_v, ga_w_o, ga_b_o, ga_pe,
+                small[:G], q[:heads_g * G], full_g, p_g, u[:heads_g * G], h2)
         for j in range(E):
             head_x[j] = e[j]
         for j in range(G):
@@ -244,4 +276,4 @@ def work_size(dims: np.ndarray) -> int:
     widest_layer = max([int(dims[N_DIMS + 2 * i + 1]) for i in range(n_head)] + [1])
     return (D + E + (2 * E + G) + 6 * G + 2 * (heads_o * E + heads_g * G) + W * max(E, G)
             + max(heads_o, heads_g) * W
-            + 2 * G + 2 * E + 2 * G + 2 * widest_layer)
+            + 2 * G + 2 * E + 2 * G + max(E, G) + 2 * widest_layer)

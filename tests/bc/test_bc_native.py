@@ -49,9 +49,9 @@ def test_paper_size_model_agrees(tmp_path):
     from locodata.bc.native import step_arrays
 
     torch.manual_seed(0)
-    step = PolicyStep(GroqLoco(GroqLocoConfig(obs_dim=57, action_dim=12)).eval(),
-                      torch.randn(57) * 0.1, torch.rand(57) + 0.5).eval()
-    params, offs, dims = step_arrays(step)
+    model = GroqLoco(GroqLocoConfig(obs_dim=57, action_dim=12)).eval()
+    step = PolicyStep(model, torch.randn(57) * 0.1, torch.rand(57) + 0.5).eval()
+    params, offs, dims = step_arrays(model, step)
     path = tmp_path / "p.npz"
     np.savez(path, params=params, offs=offs, dims=dims,
              meta=np.array('{"format": 1}'))
