@@ -196,10 +196,18 @@ class OnnxRunner:
 def compare_rollout(step: Any, path: str | os.PathLike, steps: int, *, seed: int = 0,
                     num_envs: int = 2) -> float:
     """Largest action difference between torch ``step`` and the ONNX file over a rollout."""
+    return rollout_difference(step, OnnxRunner(path, num_envs=num_envs, threads=1), steps,
+                              seed=seed)
+
+
+def rollout_difference(step: Any, runner: Any, steps: int, *, seed: int = 0) -> float:
+    """Largest action difference between torch ``step`` and a runner (``reset``/``step``) over
+    a rollout on random raw observations around the data's statistics (NaN if the runner
+    refuses a step)."""
     import torch
 
     rng = np.random.default_rng(seed)
-    runner = OnnxRunner(path, num_envs=num_envs, threads=1)
+    num_envs = runner.num_envs
     state = step.initial_state(num_envs)
     mean, std = step.obs_mean.numpy(), step.obs_std.numpy()
     worst = 0.0
@@ -208,5 +216,8 @@ def compare_rollout(step: Any, path: str | os.PathLike, steps: int, *, seed: int
         with torch.inference_mode():
             out = step(torch.from_numpy(vec), *state)
         state = out[1:]
-        worst = max(worst, float(np.abs(out[0].numpy() - runner.step(vec)).max()))
+        got = runner.step(vec)
+        if got is None:
+            return float("nan")
+        worst = max(worst, float(np.abs(out[0].numpy() - got).max()))
     return worst

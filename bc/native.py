@@ -164,8 +164,11 @@ class NativeRunner:
     """The compiled step with its state (numpy in, numpy out), for ``num_envs`` rows.
 
     State: ``obs_hist [N, W, E]`` and ``gru_hist [N, W, G]`` ring buffers and ``count [N]``
-    (steps since the episode start); a zero count is the episode start.
+    (steps since the episode start); a zero count is the episode start. :meth:`step` returns
+    None, and steps nothing, for an observation with a NaN or inf (``checks_finite``).
     """
+
+    checks_finite = True
 
     def __init__(self, path: str | os.PathLike, num_envs: int = 1) -> None:
         require("numba", "bc")
@@ -197,27 +200,17 @@ class NativeRunner:
         self.obs_hist[rows] = 0.0
         self.gru_hist[rows] = 0.0
 
-    def step(self, vec: np.ndarray) -> np.ndarray:
+    def step(self, vec: np.ndarray) -> np.ndarray | None:
         self._obs[...] = vec
-        self._kernel(self._obs, self.params, self.offs, self.dims, self.obs_hist, self.gru_hist,
-                     self.count, self._action, self._work)
+        if not self._kernel(self._obs, self.params, self.offs, self.dims, self.obs_hist,
+                            self.gru_hist, self.count, self._action, self._work):
+            return None
         return self._action.copy()
 
 
 def compare_rollout(step: Any, path: str | os.PathLike, steps: int, *, seed: int = 0,
                     num_envs: int = 2) -> float:
     """Largest action difference between torch ``step`` and the compiled file over a rollout."""
-    import torch
+    from locodata.bc.export import rollout_difference
 
-    rng = np.random.default_rng(seed)
-    runner = NativeRunner(path, num_envs=num_envs)
-    state = step.initial_state(num_envs)
-    mean, std = step.obs_mean.numpy(), step.obs_std.numpy()
-    worst = 0.0
-    for _ in range(steps):
-        vec = (mean + std * rng.standard_normal((num_envs, len(mean)))).astype(np.float32)
-        with torch.inference_mode():
-            out = step(torch.from_numpy(vec), *state)
-        state = out[1:]
-        worst = max(worst, float(np.abs(out[0].numpy() - runner.step(vec)).max()))
-    return worst
+    return rollout_difference(step, NativeRunner(path, num_envs=num_envs), steps, seed=seed)

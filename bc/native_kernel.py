@@ -137,12 +137,24 @@ def _attend(x, hist, slot, valid, w_q, b_q, k, v, w_o, b_o, pe, small, q, full, 
     _gemv(small, w_o, b_o, out)
 
 
+@numba.njit(cache=True)
+def _all_finite(x):
+    for n in range(x.shape[0]):
+        for i in range(x.shape[1]):
+            if not np.isfinite(x[n, i]):
+                return False
+    return True
+
+
 @numba.njit(cache=True, fastmath=_FAST, nogil=True)
 def step_kernel(obs, params, offs, dims, obs_hist, gru_hist, count, action, work):
     """One step for every row of ``obs [N, D]``; updates the state in place, writes ``action``.
 
-    ``work`` is scratch space of at least :func:`work_size` floats.
+    ``work`` is scratch space of at least :func:`work_size` floats. Returns False, and changes
+    nothing, when ``obs`` holds a NaN or inf (it would stay in the state all episode).
     """
+    if not _all_finite(obs):
+        return False
     D, E, G, W, heads_o, heads_g, n_head = dims[0], dims[1], dims[2], dims[3], dims[4], \
         dims[5], dims[6]
 
@@ -268,6 +280,7 @@ def step_kernel(obs, params, offs, dims, obs_hist, gru_hist, count, action, work
                 _elu(dst)
                 src = dst
         count[n] = c + 1
+    return True
 
 
 def work_size(dims: np.ndarray) -> int:

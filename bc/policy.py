@@ -82,23 +82,29 @@ class ObservationBuilder:
             for f, w in self.width_of.items() if self.max_lag[f] > 0
         }
         default = np.asarray(robot.default_joint_pos, np.float32) if robot is not None else None
-        # (columns, feature, lag, offset): offset is subtracted (relative_to_default terms)
-        self._current: list[tuple[slice, str, Any]] = []
-        self._lagged: list[tuple[slice, str, int, Any]] = []
         self._constant = np.zeros(self.dim, np.float32)  # robot encoding columns
+        for t, sl in zip(layout.terms, cols, strict=True):
+            if t.feature == ROBOT_ENCODING:
+                self._constant[sl] = np.asarray(robot.encoding(), np.float32)
+        # per term, in column order: (feature or None, history index or None, lag, offset,
+        # constant [N, w] or None); one concatenate writes the vector
+        self._plan: list[tuple[str | None, int | None, int, Any, np.ndarray | None]] = []
         for t, sl in zip(layout.terms, cols, strict=True):
             offset = default if t.relative_to_default else None
             if t.feature == ROBOT_ENCODING:
-                self._constant[sl] = np.asarray(robot.encoding(), np.float32)
+                const = np.repeat(self._constant[None, sl], num_envs, 0)
+                self._plan.append((None, None, 0, None, const))
             elif t.lag == 0:
-                self._current.append((sl, t.feature, offset))
+                self._plan.append((t.feature, None, 0, offset, None))
             else:
-                self._lagged.append((sl, t.feature, t.lag, offset))
+                frames = self.history[t.feature].shape[1]
+                index = frames - (t.lag if t.feature == "action" else t.lag + 1)
+                self._plan.append((t.feature, index, t.lag, offset, None))
         self.count = np.zeros(num_envs, np.int64)
         # min(count) as a Python int; once it reaches the largest lag no term is masked any more
         # and ``count`` is left alone until a reset (it only matters below that lag)
         self._young = 0
-        self._max_lag = max((lag for _, _, lag, _ in self._lagged), default=0)
+        self._max_lag = max((lag for _, _, lag, _, _ in self._plan), default=0)
 
     def reset(self, env_ids: Sequence[int] | np.ndarray | None = None) -> None:
         idx = slice(None) if env_ids is None else np.asarray(env_ids)
@@ -114,10 +120,11 @@ class ObservationBuilder:
         self._young += 1
 
     def _signal(self, obs: Mapping[str, Any], name: str) -> np.ndarray:
-        if name not in obs:
+        x = obs.get(name)
+        if x is None:
             raise LocoDataError(f"obs_raw lacks '{name}' (the layout '{self.layout.name}' needs:"
                                 f" {', '.join(self.signals)})")
-        x = np.asarray(obs[name], np.float32)
+        x = np.asarray(x, np.float32)
         w = self.width_of[name]
         if x.shape == (w,) and self.num_envs == 1:
             return x[None]
@@ -127,26 +134,31 @@ class ObservationBuilder:
         return x
 
     def build(self, obs: Mapping[str, Any]) -> np.ndarray:
-        """Push this step's signals and return the raw layout vectors ``[N, D]``."""
-        now = {f: self._signal(obs, f) for f in self.signals}
-        for f, x in now.items():
+        """Push this step's signals and return the raw layout vectors ``[N, D]`` (a new array)."""
+        return self.build_into(obs, np.empty((self.num_envs, self.dim), np.float32))
+
+    def build_into(self, obs: Mapping[str, Any], out: np.ndarray) -> np.ndarray:
+        """:meth:`build` into ``out [N, D]`` (float32, C order), a buffer that may be reused."""
+        now = {}
+        for f in self.signals:
+            x = now[f] = self._signal(obs, f)
             h = self.history.get(f)
             if h is not None:
                 h[:, :-1] = h[:, 1:]
                 h[:, -1] = x
-        out = np.empty((self.num_envs, self.dim), np.float32)
-        out[:] = self._constant
-        for sl, f, offset in self._current:
-            out[:, sl] = now[f] if offset is None else now[f] - offset
         young = self._young
-        for sl, f, lag, offset in self._lagged:
-            h = self.history[f]
-            val = h[:, h.shape[1] - (lag if f == "action" else lag + 1)]
+        pieces = []
+        for f, index, lag, offset, const in self._plan:
+            if const is not None:
+                pieces.append(const)
+                continue
+            val = now[f] if index is None else self.history[f][:, index]
             if offset is not None:
                 val = val - offset
             if young < lag:  # zero before the episode start, as the loader does
                 val = val * (self.count >= lag)[:, None]
-            out[:, sl] = val
+            pieces.append(val)
+        np.concatenate(pieces, axis=1, out=out)
         self.skip()
         return out
 
@@ -197,6 +209,8 @@ class Policy:
         self.action_names: list[str] = list(cfg["action_names"])
         self.obs_dim, self.action_dim = builder.dim, len(self.action_names)
         self.num_envs = builder.num_envs
+        self._vec = np.empty((self.num_envs, self.obs_dim), np.float32)  # reused every step
+        self._runner_checks_finite = bool(getattr(runner, "checks_finite", False))
 
     @classmethod
     def load(cls, run: str | os.PathLike, *, backend: str = "torch", num_envs: int = 1,
@@ -269,8 +283,9 @@ class Policy:
                 ``[N, w]``; or a raw layout vector ``[D]`` / ``[N, D]``.
         """
         if isinstance(obs_raw, Mapping):
-            batched = np.ndim(next(iter(obs_raw.values()), np.zeros(1))) == 2
-            vec = self._builder.build(obs_raw)
+            first = next(iter(obs_raw.values()), None)
+            batched = first is not None and np.ndim(first) == 2
+            vec = self._builder.build_into(obs_raw, self._vec)
         else:
             vec = np.asarray(obs_raw, np.float32)
             batched = vec.ndim == 2
@@ -281,15 +296,24 @@ class Policy:
                                     f" (layout '{self.layout.name}')")
             vec = vec.reshape(self.num_envs, self.obs_dim)
             self._builder.skip()
-        if not np.isfinite(vec).all():  # a NaN would stay in the carried state all episode
-            bad = np.flatnonzero(~np.isfinite(vec).all(0))
-            names = [self.obs_names[i] if i < len(self.obs_names) else str(i) for i in bad]
-            raise LocoDataError(f"observation has NaN or inf in {', '.join(names[:4])}"
-                                + (" ..." if len(names) > 4 else "")
-                                + "; the policy did not step")
-        action = self._runner.step(vec)
+        if self._runner_checks_finite:  # the compiled step checks before it touches the state
+            action = self._runner.step(vec)
+            if action is None:
+                self._refuse_non_finite(vec)
+        else:
+            if not np.isfinite(vec).all():
+                self._refuse_non_finite(vec)
+            action = self._runner.step(vec)
         self._builder.record_action(action)
         return action if batched else action[0]
+
+    def _refuse_non_finite(self, vec: np.ndarray) -> None:
+        # a NaN would stay in the carried state for the rest of the episode
+        bad = np.flatnonzero(~np.isfinite(vec).all(0))
+        names = [self.obs_names[i] if i < len(self.obs_names) else str(i) for i in bad]
+        raise LocoDataError(f"observation has NaN or inf in {', '.join(names[:4])}"
+                            + (" ..." if len(names) > 4 else "")
+                            + "; the policy did not step")
 
 
 def _robot(robot: str | RobotSpec | None) -> RobotSpec | None:

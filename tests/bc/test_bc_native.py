@@ -108,6 +108,24 @@ def test_runner_state_is_a_ring_with_a_step_count(native_run):
     assert not runner.gru_hist[1].any() and runner.gru_hist[0].any()
 
 
+def test_a_nan_observation_is_refused_and_steps_nothing(native_run, syn_ds):
+    ep = syn_ds.episode(int(syn_ds.episode_indices[0]))
+    rng = np.random.default_rng(3)
+    policy = Policy.load(native_run, backend="numba")
+    policy.reset()
+    for t in range(5):
+        policy.step(_obs(ep, t, rng))
+    runner = policy._runner
+    before = (runner.count.copy(), runner.obs_hist.copy(), runner.gru_hist.copy())
+    bad = _obs(ep, 5, rng)
+    bad["joint_vel"][3] = np.nan
+    with pytest.raises(LocoDataError, match="NaN or inf in joint_vel.*did not step"):
+        policy.step(bad)
+    for a, b in zip(before, (runner.count, runner.obs_hist, runner.gru_hist), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert runner.step(np.full((1, runner.obs_dim), np.inf, np.float32)) is None
+
+
 def test_numba_backend_needs_an_export(trained_run, tmp_path):
     copy = tmp_path / "run"
     shutil.copytree(trained_run, copy, ignore=shutil.ignore_patterns(NATIVE_NAME))
