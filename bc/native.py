@@ -200,8 +200,14 @@ class NativeRunner:
         self.obs_hist[rows] = 0.0
         self.gru_hist[rows] = 0.0
 
+    @property
+    def input_buffer(self) -> np.ndarray:
+        """The ``[N, D]`` array :meth:`step` reads; passing it itself skips a copy."""
+        return self._obs
+
     def step(self, vec: np.ndarray) -> np.ndarray | None:
-        self._obs[...] = vec
+        if vec is not self._obs:
+            self._obs[...] = vec
         if not self._kernel(self._obs, self.params, self.offs, self.dims, self.obs_hist,
                             self.gru_hist, self.count, self._action, self._work):
             return None

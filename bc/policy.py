@@ -209,7 +209,10 @@ class Policy:
         self.action_names: list[str] = list(cfg["action_names"])
         self.obs_dim, self.action_dim = builder.dim, len(self.action_names)
         self.num_envs = builder.num_envs
-        self._vec = np.empty((self.num_envs, self.obs_dim), np.float32)  # reused every step
+        # the observation is built into this buffer every step (the runner's own input, if any)
+        self._vec = getattr(runner, "input_buffer", None)
+        if self._vec is None:
+            self._vec = np.empty((self.num_envs, self.obs_dim), np.float32)
         self._runner_checks_finite = bool(getattr(runner, "checks_finite", False))
 
     @classmethod
@@ -282,7 +285,7 @@ class Policy:
                 ``projected_gravity``, ``base_ang_vel``, ``command`` for groq57), each ``[w]`` or
                 ``[N, w]``; or a raw layout vector ``[D]`` / ``[N, D]``.
         """
-        if isinstance(obs_raw, Mapping):
+        if type(obs_raw) is dict or isinstance(obs_raw, Mapping):  # (an ABC check costs µs)
             first = next(iter(obs_raw.values()), None)
             batched = first is not None and np.ndim(first) == 2
             vec = self._builder.build_into(obs_raw, self._vec)
