@@ -249,6 +249,15 @@ def test_robot_encoding_ablation(syn_ds, tmp_path):
     ep = syn_ds.episode(int(syn_ds.episode_indices[0]))
     signals = ("joint_pos", "joint_vel", "projected_gravity", "base_ang_vel", "command")
     assert policy.step({k: ep[k][0] for k in signals}).shape == (12,)
+    # the compiled step takes the 63-wide input too (robot encoding columns built once)
+    from locodata.bc import export_native
+
+    export_native(tmp_path / "r")
+    torch_policy = Policy.load(tmp_path / "r", robot="go1")
+    native = Policy.load(tmp_path / "r", robot="go1", backend="numba")
+    for t in range(30):
+        obs = {k: ep[k][t] for k in signals}
+        np.testing.assert_allclose(native.step(obs), torch_policy.step(obs), atol=1e-5)
 
 
 def test_selection_trains_on_the_chosen_robots_only(syn_ds, tmp_path):
