@@ -244,9 +244,10 @@ def step_kernel(obs, params, offs, dims, obs_hist, gru_hist, count, action, work
         # previous GRU state: the newest GRU-history entry (zero at the episode start)
         hist_g = gru_hist[n]
         prev = slot - 1 if slot > 0 else W - 1
+        for j in range(E):
+            cat[j] = e[j]
         for j in range(G):
             cat[2 * E + j] = hist_g[prev, j] if c > 0 else np.float32(0.0)
-            cat[j] = e[j]
         _attend(e, hist_o, slot, valid, oa_w_q, oa_b_q, oa_k, oa_v, oa_w_o, oa_b_o, oa_pe,
                 small[:E], q[:heads_o * E], full_o, p_o, u[:heads_o * E], cat[E:2 * E])
         _gemv(cat[:2 * E], w_gru_x, b_gru_x, gates_x)

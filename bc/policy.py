@@ -139,9 +139,8 @@ class ObservationBuilder:
 
     def build_into(self, obs: Mapping[str, Any], out: np.ndarray) -> np.ndarray:
         """:meth:`build` into ``out [N, D]`` (float32, C order), a buffer that may be reused."""
-        now = {}
-        for f in self.signals:
-            x = now[f] = self._signal(obs, f)
+        now = {f: self._signal(obs, f) for f in self.signals}  # all checked before any push
+        for f, x in now.items():
             h = self.history.get(f)
             if h is not None:
                 h[:, :-1] = h[:, 1:]

@@ -42,20 +42,25 @@ def test_torch_and_compiled_step_agree_over_500_steps(native_run):
     assert compare_rollout(PolicyStep(model, mean, std), native_run / NATIVE_NAME, 500) < 1e-5
 
 
-def test_paper_size_model_agrees(tmp_path):
-    """The default (paper) sizes: 4 heads, window 100, two 256-wide head layers."""
+@pytest.mark.parametrize("sizes, steps", [
+    ({}, 250),  # the paper's: 4 heads, window 100, two 256-wide head layers
+    ({"emb_dim": 48, "gru_hidden": 16, "heads": 8, "window": 3}, 60),  # wider encoding
+    ({"emb_dim": 16, "gru_hidden": 48, "heads": 2, "window": 1}, 60),  # wider GRU
+    ({"emb_dim": 16, "gru_hidden": 16, "heads": 1, "mlp_layers": 3, "mlp_hidden": 8}, 60),
+], ids=["paper", "emb48-gru16", "emb16-gru48-w1", "mlp3"])
+def test_random_models_of_other_sizes_agree(tmp_path, sizes, steps):
     import torch
     from locodata.bc.model import GroqLoco, GroqLocoConfig
     from locodata.bc.native import step_arrays
 
     torch.manual_seed(0)
-    model = GroqLoco(GroqLocoConfig(obs_dim=57, action_dim=12)).eval()
+    model = GroqLoco(GroqLocoConfig(obs_dim=57, action_dim=12, **sizes)).eval()
     step = PolicyStep(model, torch.randn(57) * 0.1, torch.rand(57) + 0.5).eval()
     params, offs, dims = step_arrays(model, step)
     path = tmp_path / "p.npz"
     np.savez(path, params=params, offs=offs, dims=dims,
              meta=np.array('{"format": 1}'))
-    assert compare_rollout(step, path, 250, num_envs=3) < 1e-5
+    assert compare_rollout(step, path, steps, num_envs=3) < 1e-5
 
 
 def test_closed_loop_policies_agree_with_resets(native_run, syn_ds):

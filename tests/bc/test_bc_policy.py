@@ -42,6 +42,21 @@ def test_online_observation_equals_the_loaders(syn_ds, layout):
     np.testing.assert_allclose(np.stack(got), want, atol=1e-6)
 
 
+def test_a_refused_build_leaves_the_histories_alone(syn_ds):
+    """A missing or misshapen signal is refused before any lagged history is pushed."""
+    _, ep, spec = first_episode(syn_ds)
+    widths = LAGGED.widths({**REQUIRED_FEATURES, **OPTIONAL_FEATURES})
+    builder = ObservationBuilder(LAGGED, widths, robot=spec)
+    builder.build({k: ep[k][0] for k in SIGNALS})
+    before = {k: v.copy() for k, v in builder.history.items()}
+    bad = {k: ep[k][1] for k in SIGNALS}
+    bad["command"] = bad["command"][:2]  # the last signal read: earlier ones would be pushed
+    with pytest.raises(LocoDataError, match="command"):
+        builder.build(bad)
+    for k, v in builder.history.items():
+        np.testing.assert_array_equal(v, before[k])
+
+
 def test_step_equals_the_trained_model_on_an_episode(syn_ds, trained_run):
     row, ep, _ = first_episode(syn_ds)
     loader = locodata.Loader(syn_ds, batch_size=1, normalize=False)
