@@ -8,6 +8,9 @@
 - :func:`export_onnx`: a single-step ONNX graph with explicit state.
 - :func:`export_native`: the weights of the compiled (numba) step, ``backend="numba"``.
 
+Training needs torch (``pip install 'locodata[bc]'``); running an exported policy with
+``backend="onnx"`` (onnxruntime) or ``backend="numba"`` does not import it.
+
 Example:
     >>> from locodata.bc import Policy, TrainConfig, train        # doctest: +SKIP
     >>> train(TrainConfig(data="pool/", out="runs/a", steps=500))  # doctest: +SKIP
@@ -17,35 +20,52 @@ Example:
 
 from __future__ import annotations
 
-from locodata.errors import require
+import importlib
+from typing import Any
 
-require("torch", "bc")
+from locodata.errors import MissingExtraError, require
 
-from locodata.bc.export import OnnxRunner, export_onnx  # noqa: E402
-from locodata.bc.loss import AdaptiveLoss  # noqa: E402
-from locodata.bc.model import ChunkState, GroqLoco, GroqLocoConfig  # noqa: E402
-from locodata.bc.native import NativeRunner, export_native  # noqa: E402
-from locodata.bc.policy import ObservationBuilder, Policy, load_model  # noqa: E402
-from locodata.bc.reference import ReferenceRunner  # noqa: E402
-from locodata.bc.step import PolicyStep  # noqa: E402
-from locodata.bc.train import TrainConfig, Trainer, TrainReport, train  # noqa: E402
+# name -> (module, needs torch)
+_EXPORTS: dict[str, tuple[str, bool]] = {
+    "AdaptiveLoss": ("locodata.bc.loss", True),
+    "ChunkState": ("locodata.bc.model", True),
+    "GroqLoco": ("locodata.bc.model", True),
+    "GroqLocoConfig": ("locodata.bc.model", True),
+    "NativeRunner": ("locodata.bc.native", False),
+    "ObservationBuilder": ("locodata.bc.policy", False),
+    "OnnxRunner": ("locodata.bc.export", False),
+    "Policy": ("locodata.bc.policy", False),
+    "PolicyStep": ("locodata.bc.step", True),
+    "ReferenceRunner": ("locodata.bc.reference", True),
+    "TrainConfig": ("locodata.bc.train", True),
+    "TrainReport": ("locodata.bc.train", True),
+    "Trainer": ("locodata.bc.train", True),
+    "export_native": ("locodata.bc.native", False),
+    "export_onnx": ("locodata.bc.export", False),
+    "load_model": ("locodata.bc.policy", False),
+    "train": ("locodata.bc.train", True),
+}
 
-__all__ = [
-    "AdaptiveLoss",
-    "ChunkState",
-    "GroqLoco",
-    "GroqLocoConfig",
-    "NativeRunner",
-    "ObservationBuilder",
-    "OnnxRunner",
-    "Policy",
-    "PolicyStep",
-    "ReferenceRunner",
-    "TrainConfig",
-    "TrainReport",
-    "Trainer",
-    "export_native",
-    "export_onnx",
-    "load_model",
-    "train",
-]
+__all__ = sorted(_EXPORTS)
+
+try:
+    require("torch", "bc")
+    HAS_TORCH = True
+except MissingExtraError:  # a deployment-only install: exported policies still run
+    HAS_TORCH = False
+
+if HAS_TORCH:
+    # bound eagerly, so that e.g. ``train`` is the function, not the submodule of that name
+    for _name, (_module, _) in _EXPORTS.items():
+        globals()[_name] = getattr(importlib.import_module(_module), _name)
+else:
+    def __getattr__(name: str) -> Any:
+        try:
+            module, needs_torch = _EXPORTS[name]
+        except KeyError:
+            raise AttributeError(f"module 'locodata.bc' has no attribute '{name}'") from None
+        if needs_torch:
+            require("torch", "bc")  # raises, naming the extra to install
+        value = getattr(importlib.import_module(module), name)
+        globals()[name] = value
+        return value

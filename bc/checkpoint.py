@@ -26,12 +26,14 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
 from locodata.errors import FormatError, LocoDataError
+
+if TYPE_CHECKING:
+    import torch
 
 RUN_FORMAT = "locodata-bc-run"
 RUN_VERSION = 1
@@ -44,6 +46,13 @@ TRAINER_NAME = "trainer.json"
 METRICS_NAME = "metrics.jsonl"
 REPORT_NAME = "report.json"
 ONNX_NAME = "policy.onnx"
+#: the deployed step's state (inputs ``obs, *STATE_NAMES``; outputs ``action, next_*``)
+STATE_NAMES = ("obs_hist", "gru_hist", "steps")
+#: version of the deployed step's algebra, stored in exports (``policy.onnx``,
+#: ``policy_native.npz``): an export of another version (or of other weights) is refused by
+#: ``Policy.load``. 2: the mean is subtracted before the folded 1/std and constant inputs are
+#: dropped.
+STEP_FORMAT = 2
 #: the files of one checkpoint (``trainer.json`` last), and the suffix of the kept previous one
 CHECKPOINT_FILES = (WEIGHTS_NAME, OPTIMIZER_NAME, TRAINER_NAME)
 PREVIOUS_SUFFIX = ".prev"
@@ -131,6 +140,8 @@ def load_tensors(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict
 
 def optimizer_tensors(opt: torch.optim.Optimizer, names: dict[int, str]) -> dict[str, torch.Tensor]:
     """Flatten Adam's per-parameter state as ``{param_name/key: tensor}``."""
+    import torch
+
     out = {}
     for group in opt.param_groups:
         for p in group["params"]:
@@ -162,3 +173,10 @@ def check_run_dir(run: str | os.PathLike) -> Path:
         raise FormatError(f"{path / CONFIG_NAME}: run format version {cfg['version']} is newer"
                           f" than this locodata ({RUN_VERSION})")
     return path
+
+
+def weights_digest(run: str | os.PathLike) -> str:
+    """SHA-256 of ``RUN/model.safetensors`` (stored in exports to detect stale ones)."""
+    from locodata.io import sha256_file
+
+    return sha256_file(Path(run) / WEIGHTS_NAME)

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 from locodata.bc import checkpoint as ck
-from locodata.bc.step import STATE_NAMES, STEP_FORMAT
+from locodata.bc.checkpoint import STATE_NAMES, STEP_FORMAT, weights_digest
 
 from locodata.errors import LocoDataError, require
 
@@ -86,13 +86,6 @@ def export_onnx(run: str | os.PathLike, path: str | os.PathLike | None = None, *
     finally:
         tmp.unlink(missing_ok=True)
     return out
-
-
-def weights_digest(run: str | os.PathLike) -> str:
-    """SHA-256 of ``RUN/model.safetensors`` (stored in the exported graph)."""
-    from locodata.io import sha256_file
-
-    return sha256_file(Path(run) / ck.WEIGHTS_NAME)
 
 
 def check_export_current(run: str | os.PathLike, runner: OnnxRunner) -> None:

@@ -20,9 +20,41 @@ from typing import Any
 
 import numpy as np
 from locodata.bc import checkpoint as ck
-from locodata.bc.native_kernel import ARRAYS, N_DIMS
+from locodata.bc.checkpoint import STEP_FORMAT, weights_digest
 
 from locodata.errors import LocoDataError, require
+
+#: the fixed arrays in ``params``, in order (the head's layers follow: ``w0, b0, w1, b1, ...``)
+ARRAYS = ("obs_shift", "w_enc", "b_enc", "ln_w", "ln_b", "ln_eps",
+          "oa_w_q", "oa_b_q", "oa_k", "oa_v", "oa_w_o", "oa_b_o", "oa_pe",
+          "w_gru_x", "b_gru_x", "w_gru_h", "b_gru_h",
+          "ga_w_q", "ga_b_q", "ga_k", "ga_v", "ga_w_o", "ga_b_o", "ga_pe")
+N_FIXED = len(ARRAYS)
+N_DIMS = 7
+
+
+def expected_sizes(dims: Any) -> list[int]:
+    """Sizes of the arrays in ``params`` (:data:`ARRAYS`, then the head's weights and biases)
+    for ``dims``; raises ``ValueError`` for dims no model has."""
+    D, E, G, W, ho, hg, n_head = (int(v) for v in dims[:N_DIMS])
+    if len(dims) != N_DIMS + 2 * n_head or min(D, E, G, W, ho, hg, n_head) <= 0 or E % ho \
+            or G % hg:
+        raise ValueError(f"dims {list(map(int, dims))} describe no model")
+    fixed = {"obs_shift": D, "w_enc": D * E, "b_enc": E, "ln_w": E, "ln_b": E, "ln_eps": 1,
+             "w_gru_x": 2 * E * 3 * G, "b_gru_x": 3 * G, "w_gru_h": G * 3 * G, "b_gru_h": 3 * G}
+    for p, d in (("oa", E), ("ga", G)):
+        fixed.update({f"{p}_w_q": d * d, f"{p}_b_q": d, f"{p}_k": d * d, f"{p}_v": d * d,
+                      f"{p}_w_o": d * d, f"{p}_b_o": d, f"{p}_pe": W * d})
+    sizes = [fixed[name] for name in ARRAYS]
+    n_in = E + 2 * G
+    for layer in range(n_head):
+        got_in, n_out = int(dims[N_DIMS + 2 * layer]), int(dims[N_DIMS + 2 * layer + 1])
+        if got_in != n_in or n_out <= 0:
+            raise ValueError(f"head layer {layer} is {got_in} x {n_out}, expected {n_in} inputs")
+        sizes += [n_in * n_out, n_out]
+        n_in = n_out
+    return sizes
+
 
 NATIVE_NAME = "policy_native.npz"
 #: version of the file's layout (``params``/``offs``/``dims``); another version is refused
@@ -34,6 +66,7 @@ def step_arrays(model: Any, step: Any) -> tuple[np.ndarray, np.ndarray, np.ndarr
     :class:`~locodata.bc.step.PolicyStep` (encoder, GRU and head are taken from the step, the
     attention projections from the model)."""
     import torch
+
 
     def np32(t) -> np.ndarray:
         return np.ascontiguousarray(t.detach().cpu().numpy(), np.float32)
@@ -100,9 +133,8 @@ def export_native(run: str | os.PathLike, path: str | os.PathLike | None = None,
         The written path.
     """
     require("torch", "bc")
-    from locodata.bc.export import weights_digest
     from locodata.bc.policy import load_model
-    from locodata.bc.step import STEP_FORMAT, PolicyStep
+    from locodata.bc.step import PolicyStep
 
     run = ck.check_run_dir(run)
     out = Path(path) if path is not None else run / NATIVE_NAME
@@ -136,6 +168,11 @@ def read_native(path: str | os.PathLike) -> dict[str, Any]:
         with np.load(path, allow_pickle=False) as f:
             out = {k: f[k] for k in ("params", "offs", "dims")}
             out["meta"] = json.loads(str(f["meta"]))
+        sizes = expected_sizes(out["dims"])
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        if out["params"].dtype != np.float32 or out["params"].size != sum(sizes) or \
+                out["offs"].shape != starts.shape or (out["offs"] != starts).any():
+            raise ValueError("array sizes do not match its dims")
     except (KeyError, ValueError, OSError) as exc:
         raise LocoDataError(f"{path}: not a locodata compiled policy ({exc})") from None
     if out["meta"].get("format") != NATIVE_FORMAT:
@@ -147,9 +184,6 @@ def read_native(path: str | os.PathLike) -> dict[str, Any]:
 
 def check_native_current(run: str | os.PathLike, meta: dict[str, Any]) -> None:
     """Refuse a compiled step exported by another step version or from other weights."""
-    from locodata.bc.export import weights_digest
-    from locodata.bc.step import STEP_FORMAT
-
     fix = f"re-export it: locodata export {run} --native"
     path = Path(run) / NATIVE_NAME
     if meta.get("step_format") != STEP_FORMAT:
@@ -172,7 +206,7 @@ class NativeRunner:
 
     def __init__(self, path: str | os.PathLike, num_envs: int = 1) -> None:
         require("numba", "bc")
-        from locodata.bc.native_kernel import step_kernel, work_size
+        from locodata.bc.native_kernel import N_DIMS, step_kernel, work_size
 
         f = read_native(path)
         self.meta = f["meta"]

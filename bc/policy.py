@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 from locodata.bc import checkpoint as ck
 
-from locodata.errors import LocoDataError
+from locodata.errors import LocoDataError, require
 from locodata.layouts import ROBOT_ENCODING, Layout
 from locodata.models import RobotSpec
 
@@ -171,7 +171,7 @@ class ObservationBuilder:
 
 def load_model(run: str | os.PathLike):
     """``(model, config dict, obs_mean, obs_std)`` of a run (torch)."""
-    import torch
+    torch = require("torch", "bc")
     from locodata.bc.model import GroqLoco, GroqLocoConfig
 
     path = ck.check_run_dir(run)
@@ -340,7 +340,7 @@ class _TorchRunner:
     """Torch eager execution of :class:`~locodata.bc.step.PolicyStep` with its state."""
 
     def __init__(self, run: Path, num_envs: int, threads: int | None) -> None:
-        import torch
+        torch = require("torch", "bc")
         from locodata.bc.step import PolicyStep
 
         if threads:

@@ -40,17 +40,13 @@ from __future__ import annotations
 import math
 
 import torch
+from locodata.bc.checkpoint import STATE_NAMES, STEP_FORMAT  # noqa: F401 (re-exported)
 from locodata.bc.model import GroqLoco, SingleQueryAttention
 from torch import Tensor, nn
 from torch.nn import functional as F
 
 from locodata.stats import CONSTANT_STD
 
-STATE_NAMES = ("obs_hist", "gru_hist", "steps")
-#: version of the step's algebra, stored in exported graphs: a graph of another version (or of
-#: other weights) is refused by ``Policy.load(backend="onnx")``. 2: the mean is subtracted
-#: before the folded 1/std and constant inputs are dropped.
-STEP_FORMAT = 2
 # an additive score that makes exp() underflow to exactly 0 (masked entries)
 MASKED = -1e30
 

@@ -125,6 +125,9 @@ def train(
     Under ``torchrun`` every process trains on its own share of the episodes and rank 0 writes
     the run (see docs/scale.md).
     """
+    from locodata.errors import require
+
+    require("torch", "bc")
     from locodata.bc import checkpoint as ck
     from locodata.bc import distributed as dd
     from locodata.bc.train import TrainConfig, Trainer

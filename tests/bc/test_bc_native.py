@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 
 import numpy as np
@@ -51,12 +52,13 @@ def test_torch_and_compiled_step_agree_over_500_steps(native_run):
 def test_random_models_of_other_sizes_agree(tmp_path, sizes, steps):
     import torch
     from locodata.bc.model import GroqLoco, GroqLocoConfig
-    from locodata.bc.native import step_arrays
+    from locodata.bc.native import expected_sizes, step_arrays
 
     torch.manual_seed(0)
     model = GroqLoco(GroqLocoConfig(obs_dim=57, action_dim=12, **sizes)).eval()
     step = PolicyStep(model, torch.randn(57) * 0.1, torch.rand(57) + 0.5).eval()
     params, offs, dims = step_arrays(model, step)
+    assert params.size == sum(expected_sizes(dims))
     path = tmp_path / "p.npz"
     np.savez(path, params=params, offs=offs, dims=dims,
              meta=np.array('{"format": 1}'))
@@ -131,6 +133,43 @@ def test_a_nan_observation_is_refused_and_steps_nothing(native_run, syn_ds):
     assert runner.step(np.full((1, runner.obs_dim), np.inf, np.float32)) is None
 
 
+def test_exported_policies_run_without_torch(native_run, tmp_path):
+    """Deployment needs no torch: with its import blocked, both exported backends load and step
+    (and agree), while the torch backend and training name the extra to install."""
+    import json
+    import subprocess
+    import sys
+
+    from locodata.bc import export_onnx
+
+    export_onnx(native_run)
+    script = f"""
+import json, sys
+sys.modules["torch"] = None  # any import of torch now fails
+import numpy as np
+from locodata.bc import Policy
+from locodata.errors import MissingExtraError
+out = {{}}
+for backend in ("numba", "onnx"):
+    policy = Policy.load({str(native_run)!r}, backend=backend)
+    policy.reset()
+    out[backend] = [policy.step(np.full(57, 0.1 * t, np.float32)).tolist() for t in range(5)]
+for what in ("Policy.load(run)", "from locodata.bc import train"):
+    try:
+        exec(what, {{"Policy": Policy, "run": {str(native_run)!r}}})
+    except MissingExtraError as exc:
+        out[what] = str(exc)
+print(json.dumps(out))
+"""
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    np.testing.assert_allclose(out["numba"], out["onnx"], atol=1e-5)
+    for what in ("Policy.load(run)", "from locodata.bc import train"):
+        assert "pip install 'locodata[bc]'" in out[what]
+
+
 def test_numba_backend_needs_an_export(trained_run, tmp_path):
     copy = tmp_path / "run"
     shutil.copytree(trained_run, copy, ignore=shutil.ignore_patterns(NATIVE_NAME))
@@ -147,12 +186,19 @@ def test_policy_refuses_a_stale_or_foreign_file(native_run, tmp_path):
     run = tmp_path / "run"
     shutil.copytree(native_run, run)
     Policy.load(run, backend="numba")  # current: loads
-    with open(run / "model.safetensors", "ab") as f:  # the run's weights changed since
-        f.write(b" ")
-    with pytest.raises(LocoDataError, match="other weights.*--native"):
+    good = (run / NATIVE_NAME).read_bytes()
+    f = read_native(run / NATIVE_NAME)
+    np.savez(run / NATIVE_NAME, params=f["params"][:-5], offs=f["offs"], dims=f["dims"],
+             meta=np.array(json.dumps(f["meta"])))  # truncated weights: no silent short views
+    with pytest.raises(LocoDataError, match="sizes do not match its dims"):
         Policy.load(run, backend="numba")
     (run / NATIVE_NAME).write_bytes(b"not an npz")
     with pytest.raises(LocoDataError, match="not a locodata compiled policy"):
+        Policy.load(run, backend="numba")
+    (run / NATIVE_NAME).write_bytes(good)
+    with open(run / "model.safetensors", "ab") as fh:  # the run's weights changed since
+        fh.write(b" ")
+    with pytest.raises(LocoDataError, match="other weights.*--native"):
         Policy.load(run, backend="numba")
 
 
