@@ -84,6 +84,8 @@ def eval_command(
     attention: Annotated[str, typer.Option(
         "--attention", help="terrains with attention plots: auto, all, none or a list")
                          ] = "auto",
+    backend: Annotated[str, typer.Option(
+        "--backend", help="step the policy with torch, or its export: onnx, numba")] = "torch",
     plots: Annotated[bool, typer.Option("--plots/--no-plots", help="write PNG plots")] = True,
     frames: Annotated[bool, typer.Option(
         "--frames", help="also render filmstrips (needs EGL/OSMesa)")] = False,
@@ -108,7 +110,7 @@ def eval_command(
             policy, robots, terrains, episodes=episodes, seed=seed, workers=workers,
             batch=batch, command_vx=command_vx, command_from_data=command_from_data,
             setting_from=setting_from, seconds=seconds, expert=expert, attention=attention,
-            record_qpos=frames, progress=update,
+            record_qpos=frames, backend=backend, progress=update,
         )
     files = write_outputs(results, out_dir, plots=plots, frames=frames, console=console)
     if as_json:

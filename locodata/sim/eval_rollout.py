@@ -59,6 +59,7 @@ class RolloutConfig:
     expert: str
     robots: tuple[RobotSpec, ...]
     record_qpos: bool = False
+    backend: str = "torch"  # Policy.load's backend: torch, onnx (policy.onnx), numba
 
 
 @dataclass
@@ -238,7 +239,8 @@ class JobRunner:
         from locodata.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
 
         n = len(states)
-        policy = Policy.load(self.config.policy, num_envs=n, robot=robot, threads=1)
+        policy = Policy.load(self.config.policy, num_envs=n, robot=robot, threads=1,
+                             backend=self.config.backend)
         layout = policy.layout
         builder = ObservationBuilder(layout, layout.widths({**REQUIRED_FEATURES,
                                                             **OPTIONAL_FEATURES}), robot, n)

@@ -233,6 +233,19 @@ def _attention_terrains(terrains: list[str], choice: str | Sequence[str]) -> set
     return chosen
 
 
+def _check_backend(run: str | os.PathLike, backend: str, robot: RobotSpec) -> None:
+    """Fail before any episode runs when the run cannot be stepped by ``backend`` (an unknown
+    backend, a missing or stale export)."""
+    from locodata.bc.policy import Policy
+
+    if backend == "torch":  # check_run has read the run; its weights load in the workers
+        return
+    try:
+        Policy.load(run, backend=backend, robot=robot)
+    except LocoDataError as exc:
+        raise EvalError(str(exc)) from None
+
+
 def machine_info() -> dict[str, Any]:
     """CPU model, core count, OS and Python of this machine (for the results' cost line)."""
     cpu = platform.processor() or platform.machine()
@@ -306,6 +319,7 @@ def evaluate(
     attention: str | Sequence[str] = "auto",
     record_qpos: bool = False,
     pass_threshold: float = 0.5,
+    backend: str = "torch",
     progress: ProgressFn | None = None,
 ) -> EvalResults:
     """Run a policy (a ``locodata train`` run folder) or ``"expert"`` on robots × terrains.
@@ -328,6 +342,9 @@ def evaluate(
             stairs nearest 17 cm, the first rough slope), ``all``, ``none`` or a list.
         record_qpos: keep joint positions of the traced episodes (for rendered frames).
         pass_threshold: success rate at which a cell counts as ✓.
+        backend: what steps the policy: ``torch`` (the run's weights), or the exported
+            artefact that would be deployed, ``onnx`` (``RUN/policy.onnx``) or ``numba``
+            (``RUN/policy_native.npz``); see ``locodata export``.
         progress: called after every job with (episodes done, episodes total, job result).
 
     Raises:
@@ -364,6 +381,8 @@ def evaluate(
 
     is_expert = str(policy) == EXPERT
     run_cfg = None if is_expert else check_run(policy)
+    if not is_expert:
+        _check_backend(policy, backend, specs[0])
     ds = None
     ds_note = ""
     if setting_from is not None:
@@ -400,7 +419,8 @@ def evaluate(
     trace_attention = set() if is_expert else _attention_terrains(names, attention)
     jobs = plan_jobs(specs, cells, int(episodes), int(seed), int(batch), trace_attention)
     config = RolloutConfig(policy=EXPERT if is_expert else str(Path(policy).resolve()),
-                           expert=expert, robots=tuple(specs), record_qpos=record_qpos)
+                           expert=expert, robots=tuple(specs), record_qpos=record_qpos,
+                           backend=backend)
 
     total = sum(len(j.episodes) for j in jobs)
     results: list[JobResult] = []
@@ -428,6 +448,7 @@ def evaluate(
         "policy": "expert" if is_expert else str(policy),
         "expert": expert if is_expert else None,
         "layout": None if run_cfg is None else run_cfg["layout"]["name"],
+        "backend": None if is_expert else backend,
         "robots": [r.id for r in specs], "terrains": names, "episodes": int(episodes),
         "seed": int(seed), "workers": int(workers), "batch": int(batch),
         "command_vx": float(command_vx), "command_from_data": bool(command_from_data),

@@ -81,3 +81,39 @@ def test_in_process_evaluation_leaves_torch_threads_as_they_were(tiny_run):
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)
+
+
+def test_exported_backends_run_the_same_episodes(tiny_run, tmp_path, monkeypatch):
+    """``backend="numba"`` / ``"onnx"`` evaluate the deployed artefacts: the same closed loop
+    as torch (1e-5 apart per step), refused before any episode when the export is missing."""
+    import shutil
+
+    from locodata.bc import export_native, export_onnx
+
+    from locodata.sim.evaluate import EvalError
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    with pytest.raises(EvalError, match="locodata export .* --native"):
+        evaluate(run, robots="go1", terrains="flat", episodes=1, seconds=0.4,
+                 attention="none", backend="numba")
+    with pytest.raises(EvalError, match="unknown backend"):
+        evaluate(run, robots="go1", terrains="flat", episodes=1, seconds=0.4,
+                 attention="none", backend="jax")
+    export_native(run)
+    export_onnx(run)
+    from locodata.bc.policy import Policy
+
+    loaded, load = [], Policy.load.__func__
+    monkeypatch.setattr(Policy, "load", classmethod(
+        lambda cls, *a, **k: loaded.append(k.get("backend")) or load(cls, *a, **k)))
+    got = {b: evaluate(run, robots="go1,b1", terrains="flat", episodes=2, seconds=0.4,
+                       attention="none", backend=b) for b in ("torch", "numba", "onnx")}
+    assert got["numba"].config["backend"] == "numba"
+    assert set(loaded) == {"torch", "numba", "onnx"}  # the episodes ran on each backend
+    for b in ("numba", "onnx"):
+        for want, have in zip(got["torch"].episodes, got[b].episodes, strict=True):
+            assert (have.robot, have.steps, have.termination) == (
+                want.robot, want.steps, want.termination)
+            assert have.mean_velocity == pytest.approx(want.mean_velocity, abs=1e-4)
+            assert have.max_base_x == pytest.approx(want.max_base_x, abs=1e-4)
