@@ -68,10 +68,7 @@ class ObservationBuilder:
         self.robot = robot
         self.width_of: dict[str, int] = {}
         self.max_lag: dict[str, int] = {}
-        cols, col = [], 0
         for t, w in zip(layout.terms, self.widths, strict=True):
-            cols.append(slice(col, col + w))
-            col += w
             if t.feature != ROBOT_ENCODING:
                 self.width_of[t.feature] = w
                 self.max_lag[t.feature] = max(self.max_lag.get(t.feature, 0), t.lag)
@@ -82,17 +79,13 @@ class ObservationBuilder:
             for f, w in self.width_of.items() if self.max_lag[f] > 0
         }
         default = np.asarray(robot.default_joint_pos, np.float32) if robot is not None else None
-        self._constant = np.zeros(self.dim, np.float32)  # robot encoding columns
-        for t, sl in zip(layout.terms, cols, strict=True):
-            if t.feature == ROBOT_ENCODING:
-                self._constant[sl] = np.asarray(robot.encoding(), np.float32)
         # per term, in column order: (feature or None, history index or None, lag, offset,
         # constant [N, w] or None); one concatenate writes the vector
         self._plan: list[tuple[str | None, int | None, int, Any, np.ndarray | None]] = []
-        for t, sl in zip(layout.terms, cols, strict=True):
+        for t in layout.terms:
             offset = default if t.relative_to_default else None
             if t.feature == ROBOT_ENCODING:
-                const = np.repeat(self._constant[None, sl], num_envs, 0)
+                const = np.repeat(np.asarray(robot.encoding(), np.float32)[None], num_envs, 0)
                 self._plan.append((None, None, 0, None, const))
             elif t.lag == 0:
                 self._plan.append((t.feature, None, 0, offset, None))
