@@ -206,7 +206,7 @@ class NativeRunner:
 
     def __init__(self, path: str | os.PathLike, num_envs: int = 1) -> None:
         require("numba", "bc")
-        from locodata.bc.native_kernel import N_DIMS, step_kernel, work_size
+        from locodata.bc.native_kernel import step_kernel, work_size
 
         f = read_native(path)
         self.meta = f["meta"]

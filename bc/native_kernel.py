@@ -10,7 +10,7 @@ per head ``V_h`` then ``W_o``) rather than :class:`PolicyStep`'s folded ``d x he
 products: at batch 1 without per-operation costs, half the weight bytes and multiply-adds win.
 
 All weights live in one flat float32 vector ``params``; ``offs[k]`` is where array ``k`` of
-:data:`ARRAYS` (then the head's weight/bias pairs) starts. ``dims`` holds
+:data:`locodata.bc.native.ARRAYS` (then the head's weight/bias pairs) starts. ``dims`` holds
 ``D, E, G, W, heads_obs, heads_gru, n_head`` then each head layer's ``(n_in, n_out)``.
 """
 
