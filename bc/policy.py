@@ -79,9 +79,10 @@ class ObservationBuilder:
             for f, w in self.width_of.items() if self.max_lag[f] > 0
         }
         default = np.asarray(robot.default_joint_pos, np.float32) if robot is not None else None
-        # per term, in column order: (feature or None, history index or None, lag, offset,
-        # constant [N, w] or None); one concatenate writes the vector
-        self._plan: list[tuple[str | None, int | None, int, Any, np.ndarray | None]] = []
+        # per term, in column order: (feature or None, lagged frame or None, lag, offset,
+        # constant [N, w] or None); one concatenate writes the vector. A lagged frame is a view
+        # into its history, which is only ever updated in place.
+        self._plan: list[tuple[str | None, np.ndarray | None, int, Any, np.ndarray | None]] = []
         for t in layout.terms:
             offset = default if t.relative_to_default else None
             if t.feature == ROBOT_ENCODING:
@@ -90,9 +91,10 @@ class ObservationBuilder:
             elif t.lag == 0:
                 self._plan.append((t.feature, None, 0, offset, None))
             else:
-                frames = self.history[t.feature].shape[1]
-                index = frames - (t.lag if t.feature == "action" else t.lag + 1)
-                self._plan.append((t.feature, index, t.lag, offset, None))
+                h = self.history[t.feature]
+                index = h.shape[1] - (t.lag if t.feature == "action" else t.lag + 1)
+                self._plan.append((t.feature, h[:, index], t.lag, offset, None))
+        self._pushed = [f for f in self.signals if f in self.history]  # lagged signals
         self.count = np.zeros(num_envs, np.int64)
         # min(count) as a Python int; once it reaches the largest lag no term is masked any more
         # and ``count`` is left alone until a reset (it only matters below that lag)
@@ -133,18 +135,17 @@ class ObservationBuilder:
     def build_into(self, obs: Mapping[str, Any], out: np.ndarray) -> np.ndarray:
         """:meth:`build` into ``out [N, D]`` (float32, C order), a buffer that may be reused."""
         now = {f: self._signal(obs, f) for f in self.signals}  # all checked before any push
-        for f, x in now.items():
-            h = self.history.get(f)
-            if h is not None:
-                h[:, :-1] = h[:, 1:]
-                h[:, -1] = x
+        for f in self._pushed:
+            h = self.history[f]
+            h[:, :-1] = h[:, 1:]
+            h[:, -1] = now[f]
         young = self._young
         pieces = []
-        for f, index, lag, offset, const in self._plan:
+        for f, frame, lag, offset, const in self._plan:
             if const is not None:
                 pieces.append(const)
                 continue
-            val = now[f] if index is None else self.history[f][:, index]
+            val = now[f] if frame is None else frame
             if offset is not None:
                 val = val - offset
             if young < lag:  # zero before the episode start, as the loader does
@@ -279,7 +280,7 @@ class Policy:
         """
         if type(obs_raw) is dict or isinstance(obs_raw, Mapping):  # (an ABC check costs µs)
             first = next(iter(obs_raw.values()), None)
-            batched = first is not None and np.ndim(first) == 2
+            batched = (first.ndim if type(first) is np.ndarray else np.ndim(first)) == 2
             vec = self._builder.build_into(obs_raw, self._vec)
         else:
             vec = np.asarray(obs_raw, np.float32)
