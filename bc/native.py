@@ -1,7 +1,8 @@
 """Export a trained policy as a compiled (numba) step, and run it without torch or onnxruntime.
 
-``locodata export RUN --native`` writes ``RUN/policy_native.npz``: the folded weights of
-:class:`~locodata.bc.step.PolicyStep` in one float32 vector plus the model's metadata.
+``locodata export RUN --native`` writes ``RUN/policy_native.npz``: the step's weights (those of
+:class:`~locodata.bc.step.PolicyStep`, attention kept unfolded) in one float32 vector plus the
+model's metadata.
 :class:`NativeRunner` (``Policy.load(RUN, backend="numba")``) runs all environments' step in
 one compiled call (:mod:`locodata.bc.native_kernel`) with ring-buffer histories, so a batch-1
 step pays one Python call and no per-operation overhead. It needs only numpy and numba.
@@ -56,6 +57,11 @@ def expected_sizes(dims: Any) -> list[int]:
     return sizes
 
 
+def starts_of(sizes: list[int]) -> np.ndarray:
+    """Offsets (``offs``) of arrays of these sizes laid end to end in ``params``."""
+    return np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+
+
 NATIVE_NAME = "policy_native.npz"
 #: version of the file's layout (``params``/``offs``/``dims``); another version is refused
 NATIVE_FORMAT = 1
@@ -66,7 +72,6 @@ def step_arrays(model: Any, step: Any) -> tuple[np.ndarray, np.ndarray, np.ndarr
     :class:`~locodata.bc.step.PolicyStep` (encoder, GRU and head are taken from the step, the
     attention projections from the model)."""
     import torch
-
 
     def np32(t) -> np.ndarray:
         return np.ascontiguousarray(t.detach().cpu().numpy(), np.float32)
@@ -84,10 +89,8 @@ def step_arrays(model: Any, step: Any) -> tuple[np.ndarray, np.ndarray, np.ndarr
     for w, b in zip(step.head_w, step.head_b, strict=True):
         parts += [np32(w), np32(b)]
         dims += list(w.shape)
-    sizes = [p.size for p in parts]
-    offs = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
     params = np.concatenate([p.reshape(-1) for p in parts]).astype(np.float32)
-    return params, offs, np.asarray(dims, np.int64)
+    return params, starts_of([p.size for p in parts]), np.asarray(dims, np.int64)
 
 
 def _attention_parts(att: Any, pe: Any) -> dict[str, Any]:
@@ -169,7 +172,7 @@ def read_native(path: str | os.PathLike) -> dict[str, Any]:
             out = {k: f[k] for k in ("params", "offs", "dims")}
             out["meta"] = json.loads(str(f["meta"]))
         sizes = expected_sizes(out["dims"])
-        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        starts = starts_of(sizes)
         if out["params"].dtype != np.float32 or out["params"].size != sum(sizes) or \
                 out["offs"].shape != starts.shape or (out["offs"] != starts).any():
             raise ValueError("array sizes do not match its dims")
