@@ -79,7 +79,7 @@ def export_onnx(run: str | os.PathLike, path: str | os.PathLike | None = None, *
         onnx.save(graph, str(tmp))
         if verify_steps:  # checked before it replaces a previous (good) export
             err = compare_rollout(step, tmp, verify_steps)
-            if err > 1e-4:
+            if not err <= 1e-4:  # a NaN (actions that are not numbers) fails too
                 raise LocoDataError(f"{out}: onnxruntime disagrees with torch by {err:.2e};"
                                     " nothing written")
         os.replace(tmp, out)

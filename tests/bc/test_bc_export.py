@@ -156,5 +156,8 @@ def test_an_export_that_fails_its_check_leaves_the_previous_graph(onnx_run, tmp_
     monkeypatch.setattr(export, "compare_rollout", lambda *a, **k: 1.0)
     with pytest.raises(LocoDataError, match="disagrees with torch by 1.00e.00; nothing written"):
         export_onnx(run)
+    monkeypatch.setattr(export, "compare_rollout", lambda *a, **k: float("nan"))
+    with pytest.raises(LocoDataError, match="disagrees with torch by nan; nothing written"):
+        export_onnx(run)
     assert (run / "policy.onnx").read_bytes() == before
     assert not list(run.glob("*.tmp"))
