@@ -99,12 +99,14 @@ def physics_cost(robot: str, terrain: str, steps: int = 400) -> float:
 def _config_key(expert: str, params: dict[str, Any], seconds: float, noise: float,
                 command: float = 0.2) -> str:
     config = {"expert": expert, "params": params, "seconds": seconds, "noise": noise}
-    if expert == "stairs":
+    if expert in ("stairs", "trot"):
         # the expert's full parameter set, so a changed default is a new configuration
         from locodata import robots
         from locodata.sim import make_expert
 
-        config["describe"] = make_expert(expert, robots.get("go1"), "flat", **params).describe()
+        # (the trot's on a stair terrain, where its stairs mode is on)
+        where = "flat" if expert == "stairs" else "stairs:0.1"
+        config["describe"] = make_expert(expert, robots.get("go1"), where, **params).describe()
     if command != 0.2:
         config["command"] = command
     blob = json.dumps(config, sort_keys=True)

@@ -18,6 +18,15 @@ experiments) is:
   clipped to ±0.3·L fore-aft and ±0.15·L lateral, updated until 70 % of swing;
 - swing rises to ``0.16·L`` over the first 35 %, moves across from 15 % to 85 %, drops from 70 %.
 
+On stairs (the stairs mode, on by default on ``stairs:<h>``; parameters in
+:class:`~locodata.sim.experts.trot_stairs.StairGait`): each swing's foothold moves to the
+nearest x where the ground is level from ``foot radius + tread_margins[0]`` behind it to
+``foot radius + tread_margins[1]`` ahead and stays in that level band for the rest of the
+swing; a swing rises to ``clearance`` above the higher level before it moves across; the trunk
+pitch and height follow the ground averaged under the front and rear hips; stance anchors are
+held at their touchdown points; and the heading and the line through the start point are
+held. Measured on 13 and 17 cm stairs in docs/experts.md.
+
 The per-step work for all four legs is one compiled kernel
 (:mod:`locodata.sim.experts.trot_kernel`); this class holds the parameters and state.
 
@@ -40,6 +49,7 @@ from locodata.models import RobotSpec
 from locodata.sim.experts import trot_kernel as K
 from locodata.sim.experts.base import Expert
 from locodata.sim.experts.kinematics import LegKinematics
+from locodata.sim.experts.trot_stairs import StairGait
 from locodata.sim.model import CONTROL_DT
 from locodata.sim.terrains import Terrain, make_terrain
 
@@ -65,6 +75,10 @@ class TrotExpert(Expert):
         balance: weight shares of the stance feet from equal (0) to balancing the CoM (1).
         speed_ki: integral gain (1/s) on the speed error, added to the command the gait uses
             (bounded to 30 % of the command + 0.05 m/s).
+        stairs: stairs mode; None: on exactly when the terrain is ``stairs``. In stairs mode
+            ``stair_gait`` replaces ``heading_gain``, ``yaw_kp``, ``yaw_kd`` and
+            ``anchor_follow``.
+        stair_gait: the stairs-mode parameters (a StairGait or a dict of its fields).
     """
 
     name = "trot"
@@ -75,17 +89,22 @@ class TrotExpert(Expert):
                  velocity_filter: float = 0.1, ref_lead: float = 0.1, extra_u: float = 0.2,
                  yaw_clip: float = 0.0, heading_gain: float = 1.0, yaw_kp: float = 25.0,
                  yaw_kd: float = 10.0, anchor_follow: float = 1.0, balance: float = 1.0,
-                 speed_ki: float = 1.0) -> None:
+                 speed_ki: float = 1.0, stairs: bool | None = None,
+                 stair_gait: StairGait | dict[str, Any] | None = None) -> None:
+        self.stair_gait = StairGait.from_options(stair_gait)
         self.options = dict(period_scale=period_scale, swing_height=swing_height,
                             velocity_filter=velocity_filter, ref_lead=ref_lead, extra_u=extra_u,
                             yaw_clip=yaw_clip, heading_gain=heading_gain, yaw_kp=yaw_kp,
                             yaw_kd=yaw_kd, anchor_follow=anchor_follow, balance=balance,
-                            speed_ki=speed_ki)
+                            speed_ki=speed_ki, stairs=stairs)
         self.reset(robot, make_terrain(terrain or "flat"))
 
     def describe(self) -> dict[str, Any]:
-        return {"name": self.name, "period": round(self.period, 4), "duty": 0.5,
-                **self.options}
+        out = {"name": self.name, "period": round(self.period, 4), "duty": 0.5,
+               **self.options, "stairs": self.stairs_mode}
+        if self.stairs_mode:
+            out["stair_gait"] = self.stair_gait.as_dict()
+        return out
 
     @property
     def in_swing(self) -> np.ndarray:
@@ -136,6 +155,10 @@ class TrotExpert(Expert):
         p[K.P_HEIGHT_FILTER] = 0.3
         p[K.P_BALANCE] = o["balance"]
         p[K.P_SPEED_KI] = o["speed_ki"]
+        stairs = o["stairs"]
+        self.stairs_mode = bool(self.terrain.kind == "stairs" if stairs is None else stairs)
+        if self.stairs_mode:
+            self._set_stairs(p, robot)
         self.params = p
         self._geometry = (kin.hip, kin.lateral, np.ascontiguousarray(kin.nominal_xy),
                           np.asarray(robot.kp, dtype=np.float64),
@@ -146,11 +169,28 @@ class TrotExpert(Expert):
         self.scalars = np.zeros(K.N_SCALARS)
         self.scalars[K.S_PHI] = phi
         self.legs = np.zeros((4, K.LEG_STATE))
+        self.legs[:, K.L_BAND_LO] = K.NO_BAND
         cycle = np.floor(phi - K.PAIR_OFFSETS)
         psi = phi - K.PAIR_OFFSETS - cycle
         # legs whose swing window is open at the start wait for their next cycle
         self.legs[:, K.L_LAST_LIFT] = np.where(psi < 0.5, cycle, cycle - 1.0)
         self._action = np.zeros(12)
+
+    def _set_stairs(self, p: np.ndarray, robot: RobotSpec) -> None:
+        gait = self.stair_gait
+        p[K.P_STAIRS] = 1.0
+        p[K.P_MARGIN_BACK] = robot.foot_radius + gait.tread_margins[0]
+        p[K.P_MARGIN_FRONT] = robot.foot_radius + gait.tread_margins[1]
+        p[K.P_LIFT_FIRST] = gait.lift_first
+        p[K.P_STAIR_CLEARANCE] = gait.clearance
+        p[K.P_REAR_CLEARANCE] = gait.rear_clearance
+        p[K.P_PITCH_WINDOW] = gait.pitch_window
+        p[K.P_HEIGHT_FILTER] = gait.height_filter
+        p[K.P_ANCHOR_FOLLOW] = gait.anchor_follow
+        p[K.P_LATERAL_GAIN] = gait.lateral_gain
+        p[K.P_YAW_KP] = gait.yaw_kp
+        p[K.P_YAW_KD] = gait.yaw_kd
+        p[K.P_HEADING_GAIN] = gait.heading_gain
 
     # -------------------------------------------------------------------------------- act
     def act(self, observation: dict[str, np.ndarray],

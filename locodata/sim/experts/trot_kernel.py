@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from locodata.sim.experts.footing_kernel import level_band, nearest_level_x, window_ground
 from locodata.sim.experts.leg_ik_kernel import foot_to_joints
 from locodata.sim.kernels import (
     O_ANG_VEL,
@@ -34,15 +35,18 @@ PAIR_OFFSETS = np.array([0.0, 0.5, 0.5, 0.0])
  P_TOUCH_FORCE, P_INV_SCALE, P_CLIP_FORE, P_CLIP_LAT, P_MASS, P_V_FILTER, P_REF_LEAD,
  P_YAW_CLIP, P_HEADING_GAIN, P_YAW_KP, P_YAW_KD, P_YAW_INERTIA, P_ANCHOR_FOLLOW, P_L1, P_L2,
  P_FOOT_RADIUS, P_HIP_DX, P_REACH_MIN, P_REACH_MAX, P_HEIGHT_FILTER, P_BALANCE,
- P_SPEED_KI) = range(31)
-N_PARAMS = 31
+ P_SPEED_KI, P_STAIRS, P_MARGIN_BACK, P_MARGIN_FRONT, P_PITCH_WINDOW, P_LIFT_FIRST,
+ P_STAIR_CLEARANCE, P_REAR_CLEARANCE, P_LATERAL_GAIN) = range(39)
+N_PARAMS = 39
 # scalar state
 (S_PHI, S_Z_REF, S_YAW_REF, S_HEADING, S_X_REF, S_Y_REF, S_INIT, S_VX, S_VY, S_VZ,
- S_VI_X, S_VI_Y) = range(12)
-N_SCALARS = 12
+ S_VI_X, S_VI_Y, S_LINE_X, S_LINE_Y) = range(14)
+N_SCALARS = 14
 # per-leg state columns
 L_SWING, L_SWING_T, L_LAST_LIFT, L_LIFTOFF, L_FOOTHOLD, L_ANCHOR = 0, 1, 2, 3, 6, 9
-LEG_STATE = 12
+L_BAND_LO, L_BAND_HI = 12, 13  # stairs mode: the level x band this swing's foothold stays in
+LEG_STATE = 14
+NO_BAND = 1e9
 
 
 @njit
@@ -170,11 +174,13 @@ def _wrap(a: float) -> float:
 
 
 @njit
-def _heading_error(s: np.ndarray, yaw: float) -> float:
+def _heading_error(s: np.ndarray, yaw: float, hold: bool) -> float:
+    """Heading error, clipped to ±0.3 rad; without ``hold`` the heading is dragged along."""
     err = _wrap(s[S_HEADING] - yaw)
     if abs(err) > 0.3:
         err = math.copysign(0.3, err)
-        s[S_HEADING] = yaw + err
+        if not hold:
+            s[S_HEADING] = yaw + err
     return err
 
 
@@ -184,6 +190,7 @@ def trot_step(p, hip, lateral, nominal_xy, kp, q_default, code, tparams, hf,
               action) -> None:
     """One control step of the trot: updates ``s``/``legs`` and writes ``action`` (12)."""
     dt = p[P_DT]
+    stairs = p[P_STAIRS] > 0.0
     # rotation world <- body from the quaternion (w, x, y, z)
     w, qx, qy, qz = quat[0], quat[1], quat[2], quat[3]
     n = w * w + qx * qx + qy * qy + qz * qz
@@ -212,12 +219,15 @@ def trot_step(p, hip, lateral, nominal_xy, kp, q_default, code, tparams, hf,
                 legs[leg, L_ANCHOR + k] = feet[leg, k]
                 legs[leg, L_LIFTOFF + k] = feet[leg, k]
                 legs[leg, L_FOOTHOLD + k] = feet[leg, k]
+            legs[leg, L_BAND_LO] = NO_BAND
         s[S_VX], s[S_VY], s[S_VZ] = v[0], v[1], v[2]
         s[S_Z_REF] = (feet[0, 2] + feet[1, 2] + feet[2, 2] + feet[3, 2]) / 4.0 + p[P_H0]
         s[S_YAW_REF] = yaw
         s[S_HEADING] = yaw
         s[S_X_REF] = base[0]
         s[S_Y_REF] = base[1]
+        s[S_LINE_X] = base[0]
+        s[S_LINE_Y] = base[1]
         s[S_INIT] = 1.0
 
     alpha = dt / (p[P_V_FILTER] + dt)
@@ -244,6 +254,14 @@ def trot_step(p, hip, lateral, nominal_xy, kp, q_default, code, tparams, hf,
     vcmd = np.empty(3)
     vcmd[0] = cmd[0] + s[S_VI_X]
     vcmd[1] = cmd[1] + s[S_VI_Y]
+    if abs(cmd[1]) > 1e-6 or abs(cmd[2]) > 1e-6:
+        s[S_LINE_X] = base[0]  # a commanded sideways or turning motion moves the line along
+        s[S_LINE_Y] = base[1]
+    elif stairs and p[P_LATERAL_GAIN] > 0.0:
+        # hold the line through the start point along the held heading (no walking off the side)
+        hc, hs = math.cos(s[S_HEADING]), math.sin(s[S_HEADING])
+        offset = -hs * (base[0] - s[S_LINE_X]) + hc * (base[1] - s[S_LINE_Y])
+        vcmd[1] -= min(max(p[P_LATERAL_GAIN] * offset, -0.1), 0.1)
     vcmd[2] = cmd[2]
 
     # touchdown from contact (after 60 % of swing) or forced after the extra descent
@@ -276,10 +294,11 @@ def trot_step(p, hip, lateral, nominal_xy, kp, q_default, code, tparams, hf,
             for k in range(3):
                 legs[leg, L_LIFTOFF + k] = feet[leg, k]
                 legs[leg, L_FOOTHOLD + k] = feet[leg, k]
+            legs[leg, L_BAND_LO] = NO_BAND
 
     # Raibert footholds (until 70 % of swing), planned for the end of the hold
     c, sn = math.cos(yaw_pred), math.sin(yaw_pred)
-    wz = vcmd[2] + min(max(p[P_HEADING_GAIN] * _heading_error(s, yaw_pred), -0.5), 0.5)
+    wz = vcmd[2] + min(max(p[P_HEADING_GAIN] * _heading_error(s, yaw_pred, stairs), -0.5), 0.5)
     for leg in range(4):
         u_end = (legs[leg, L_SWING_T] + dt) / p[P_T_SWING]
         if legs[leg, L_SWING] == 0.0 or u_end >= 0.7:
@@ -298,6 +317,16 @@ def trot_step(p, hip, lateral, nominal_xy, kp, q_default, code, tparams, hf,
         t_left = max(1.0 - u_end, 0.0) * p[P_T_SWING]
         tx = hip_x + s[S_VX] * t_left + c * fore - sn * lat
         ty = hip_y + s[S_VY] * t_left + sn * fore + c * lat
+        if stairs and code != 0:
+            # first update of this swing: pick the nearest level band, then stay inside it
+            if legs[leg, L_BAND_LO] >= NO_BAND:
+                xs = nearest_level_x(code, tparams, hf, tx, ty, p[P_MARGIN_BACK],
+                                     p[P_MARGIN_FRONT])
+                lo, hi = level_band(code, tparams, hf, xs, ty, p[P_MARGIN_BACK],
+                                    p[P_MARGIN_FRONT])
+                legs[leg, L_BAND_LO] = lo
+                legs[leg, L_BAND_HI] = hi
+            tx = min(max(tx, legs[leg, L_BAND_LO]), legs[leg, L_BAND_HI])
         legs[leg, L_FOOTHOLD] = tx
         legs[leg, L_FOOTHOLD + 1] = ty
         legs[leg, L_FOOTHOLD + 2] = ground_height_at(code, tparams, hf, tx, ty) + p[P_FOOT_RADIUS]
@@ -308,8 +337,10 @@ def trot_step(p, hip, lateral, nominal_xy, kp, q_default, code, tparams, hf,
         col = L_FOOTHOLD if legs[leg, L_SWING] > 0.0 else L_ANCHOR
         z_sum += legs[leg, col + 2]
     z_target = z_sum / 4.0 + p[P_H0]
+    if stairs and code != 0:
+        z_target = window_ground(code, tparams, hf, px, py, 0.5 * p[P_HIP_DX]) + p[P_H0]
     s[S_Z_REF] += dt / (p[P_HEIGHT_FILTER] + dt) * (z_target - s[S_Z_REF])
-    heading_err = _heading_error(s, yaw_pred)
+    heading_err = _heading_error(s, yaw_pred, stairs)
     s[S_YAW_REF] = yaw_pred + min(max(heading_err, -p[P_YAW_CLIP]), p[P_YAW_CLIP])
     cy, sy = math.cos(s[S_YAW_REF]), math.sin(s[S_YAW_REF])
     lim = p[P_REF_LEAD]
@@ -318,8 +349,13 @@ def trot_step(p, hip, lateral, nominal_xy, kp, q_default, code, tparams, hf,
     pitch = 0.0
     if code != 0:
         half = 0.5 * p[P_HIP_DX]
-        g_front = ground_height_at(code, tparams, hf, px + c * half, py + sn * half)
-        g_rear = ground_height_at(code, tparams, hf, px - c * half, py - sn * half)
+        if stairs:
+            win = p[P_PITCH_WINDOW]
+            g_front = window_ground(code, tparams, hf, px + c * half, py + sn * half, win)
+            g_rear = window_ground(code, tparams, hf, px - c * half, py - sn * half, win)
+        else:
+            g_front = ground_height_at(code, tparams, hf, px + c * half, py + sn * half)
+            g_rear = ground_height_at(code, tparams, hf, px - c * half, py - sn * half)
         pitch = math.atan2(g_front - g_rear, p[P_HIP_DX])
     cp, sp = math.cos(pitch), math.sin(pitch)
     # R_ref = Rz(yaw_ref) @ Ry(-pitch): nose up for an uphill pitch
@@ -334,10 +370,17 @@ def trot_step(p, hip, lateral, nominal_xy, kp, q_default, code, tparams, hf,
     for leg in range(4):
         if legs[leg, L_SWING] > 0.0:
             u = (legs[leg, L_SWING_T] + dt) / p[P_T_SWING]
-            w_xy = _smooth((u - 0.15) / 0.7)
+            if stairs:  # rise (almost) to the apex before moving across
+                w_xy = _smooth((u - p[P_LIFT_FIRST]) / (0.85 - p[P_LIFT_FIRST]))
+            else:
+                w_xy = _smooth((u - 0.15) / 0.7)
             z0 = legs[leg, L_LIFTOFF + 2]
             z1 = legs[leg, L_FOOTHOLD + 2]
-            top = max(z0, z1) + p[P_APEX]
+            if stairs:
+                top = max(z0, z1) + p[P_STAIR_CLEARANCE] + (p[P_REAR_CLEARANCE] if leg >= 2
+                                                             else 0.0)
+            else:
+                top = max(z0, z1) + p[P_APEX]
             if u < 0.7:
                 wz_pt = z0 + (top - z0) * _smooth(u / 0.35)
             else:
@@ -372,7 +415,7 @@ def trot_step(p, hip, lateral, nominal_xy, kp, q_default, code, tparams, hf,
     if n_stance > 0:
         torque_scale = 0.0
         if n_stance >= 2 and p[P_YAW_KP] > 0.0:
-            err = _heading_error(s, yaw)
+            err = _heading_error(s, yaw, stairs)
             torque = p[P_YAW_INERTIA] * (p[P_YAW_KP] * err - p[P_YAW_KD] * (yaw_rate - vcmd[2]))
             torque_scale = torque / max(r2_sum, 1e-6)
         share = np.empty(4)

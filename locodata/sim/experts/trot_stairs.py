@@ -1,0 +1,79 @@
+"""The trot's stairs mode: the parameters that change when the trot climbs stairs.
+
+:class:`~locodata.sim.experts.trot.TrotExpert` switches to this mode on ``stairs:<h>`` terrains
+(or when asked with ``stairs=True``). Each field was set by measurement on 13 and 17 cm stairs
+(docs/experts.md, "Stairs at walking speed: the trot's stairs mode").
+
+Example:
+    >>> gait = StairGait.from_options({"clearance": 0.04})
+    >>> gait.clearance, gait.anchor_follow
+    (0.04, 0.0)
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+
+@dataclass(frozen=True)
+class StairGait:
+    """Stairs-mode parameters of the trot.
+
+    Attributes:
+        tread_margins: level ground a foothold needs behind and ahead of it beyond the foot
+            radius (m): keeps feet off the nosing behind and away from the riser ahead.
+        lift_first: swing fraction from which the foot moves across; before it the foot only
+            rises (towards the apex).
+        clearance: apex of a swing above the higher of its two levels (m).
+        rear_clearance: extra apex for the rear legs (m), whose hips sit low on a pitched trunk.
+        pitch_window: half-width (m) of the ground averages under the front and rear hips
+            that set the trunk pitch.
+        height_filter: time constant (s) of the trunk height, which follows the ground
+            averaged under the hips plus the nominal height.
+        anchor_follow: how much a stance anchor follows its foot each step (0 = the
+            touchdown point is held); following feet made stance feet drag and unload.
+        lateral_gain: pull (1/s, at most 0.1 m/s) back onto the line through the start point
+            along the heading, so the robot does not drift off the side of the stairs.
+        yaw_kp, yaw_kd: heading PD through tangential stance-foot forces (1/s², 1/s).
+        heading_gain: heading error → yaw rate used in foot placement (1/s).
+    """
+
+    tread_margins: tuple[float, float] = (0.04, 0.06)
+    lift_first: float = 0.3
+    clearance: float = 0.03
+    rear_clearance: float = 0.03
+    pitch_window: float = 0.15
+    height_filter: float = 0.1
+    anchor_follow: float = 0.0
+    lateral_gain: float = 0.5
+    yaw_kp: float = 50.0
+    yaw_kd: float = 14.0
+    heading_gain: float = 2.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.lift_first < 0.85:
+            raise ValueError(f"lift_first must be in [0, 0.85), got {self.lift_first}")
+        margins = tuple(float(m) for m in self.tread_margins)
+        if len(margins) != 2 or min(margins) < 0.0:
+            raise ValueError(f"tread_margins must be two non-negative lengths, got {margins}")
+        object.__setattr__(self, "tread_margins", margins)
+
+    @classmethod
+    def from_options(cls, options: StairGait | dict[str, Any] | None) -> StairGait:
+        """A StairGait from itself, a dict of field overrides (e.g. from JSON) or None."""
+        if options is None:
+            return cls()
+        if isinstance(options, cls):
+            return options
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(options) - known)
+        if unknown:
+            raise ValueError(f"unknown stair gait option(s) {unknown}; known: {sorted(known)}")
+        return cls(**options)
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain values (for ``describe()`` and the benchmarks' configuration keys)."""
+        out = asdict(self)
+        out["tread_margins"] = list(self.tread_margins)
+        return out
