@@ -17,9 +17,11 @@ What is measured, in one run:
   targets as ctrl), so the physics does the same contacts; only the ``mj_step`` calls are timed.
 
 With ``--stairs [TERRAIN]`` (default ``stairs:0.17``) the same two measurements are repeated on
-that terrain with the stair expert, once as shipped (``predict``: each leg step checked by MuJoCo
+that terrain with the stair crawl, once as shipped (``predict``: each leg step checked by MuJoCo
 rollouts, whose physics is part of the expert's cost, not of the counted steps) and once with
-``predict=False`` (the rule-only crawl), over ``--stairs-seconds`` episodes (default 30 s).
+``predict=False`` (the rule-only crawl), over ``--stairs-seconds`` episodes (default 30 s), and
+with the trot's stairs mode on ``--stairs-trot-robots`` (default aliengo, stoch3, b2: the robots
+``auto`` gives the trot on 13 and 17 cm stairs).
 
 The machine is shared, so both are timed in CPU seconds of this process (``time.process_time``)
 as well as wall seconds; ``ratio`` (the headline) = collect CPU steps/s ÷ raw CPU steps/s. With
@@ -149,6 +151,8 @@ def main() -> None:
                         "without its rollout check (default terrain stairs:0.17)")
     parser.add_argument("--stairs-seconds", type=float, default=30.0,
                         help="episode length of the stair runs")
+    parser.add_argument("--stairs-trot-robots", default="aliengo,stoch3,b2",
+                        help="robots for the trot's stairs mode on the stair terrain")
     args = parser.parse_args()
     worker_counts = [int(w) for w in args.workers.split(",")]
 
@@ -159,7 +163,7 @@ def main() -> None:
         run_collect(tmp / "warmup", first, 1, 0.5, 1)
         if args.stairs:
             rule = register_rule_only_stairs()
-            for expert in ("stairs", rule):
+            for expert in ("stairs", rule, "trot"):
                 run_collect(tmp / "warmup", first, 1, 2.0, 1, args.stairs, expert)
         result = measure(tmp / "w1", args.robots, args.episodes, args.seconds)
         scaling = {}
@@ -181,11 +185,15 @@ def main() -> None:
                                    args.stairs_seconds, args.stairs, "stairs"),
                 "rule": measure(tmp / "stairs-rule", args.robots, args.episodes,
                                 args.stairs_seconds, args.stairs, rule),
+                "trot": measure(tmp / "stairs-trot", args.stairs_trot_robots, args.episodes,
+                                args.stairs_seconds, args.stairs, "trot"),
             }
             stairs["predict_cost_x"] = round(stairs["predict"]["us_per_control_step_cpu"]
                                              / stairs["rule"]["us_per_control_step_cpu"], 2)
             report(f"{args.stairs}, stairs (predict)", stairs["predict"])
             report(f"{args.stairs}, stairs (predict=False)", stairs["rule"])
+            report(f"{args.stairs}, trot stairs mode ({args.stairs_trot_robots})",
+                   stairs["trot"])
             result["stairs"] = stairs
         print(json.dumps(result))
     finally:

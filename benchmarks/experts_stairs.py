@@ -1,13 +1,17 @@
 """Stair expert benchmark: success over robots × stair heights (and slopes) × seeded episodes.
 
 Each episode runs ``LocoEnv`` with the env's seeded start offset (x in one tread, y ±5 cm,
-yaw ±0.05 rad) and the expert's seeded gait phase (which leg of the crawl moves first).
+yaw ±0.05 rad) and the expert's seeded gait phase (which leg of the crawl moves first, or
+the trot's clock). ``--expert auto`` (the default) runs what ``locodata collect`` would: the
+trot's stairs mode inside its measured envelope, the ``stairs`` crawl elsewhere; the table's
+``expert`` column says which ran.
 Success = all four feet on the top landing (all 8 steps climbed, or the slope's far end)
 with no fall within ``--seconds``. Every finished episode is appended to a JSONL file, so a
 long run can be stopped and continued with the same command (``--resume`` is the default;
-``--fresh`` starts over). The baseline measured in the same run is the flat ``trot`` expert
-on the same stair cells (fewer seeds, ``--baseline-seeds``), and raw ``mj_step`` on the same
-model for the cost. The final line is a JSON object.
+``--fresh`` starts over). The baseline measured in the same run is the flat-ground trot
+(``trot`` with its stairs mode off) on the same stair cells (fewer seeds,
+``--baseline-seeds``), and raw ``mj_step`` on the same model for the cost. The final line is
+a JSON object.
 
 Usage:
     python benchmarks/experts_stairs.py                      # training robots, 13/17 cm, 20 seeds
@@ -28,6 +32,8 @@ from pathlib import Path
 from typing import Any
 
 DEFAULT_JSONL = Path(__file__).resolve().parent / "results" / "experts_stairs.jsonl"
+#: The baseline is the flat-ground trot: the trot with its stairs mode off.
+BASELINE_PARAMS = {"trot": {"stairs": False}}
 
 
 def run_episode(robot: str, terrain: str, seed: int, expert: str, seconds: float,
@@ -68,6 +74,7 @@ def run_episode(robot: str, terrain: str, seed: int, expert: str, seconds: float
         "rear_foot_x": round(float(feet[2:, 0].min()), 3),
         "goal_x": env.terrain.goal_x,
         "expert_us": round(1e6 * expert_s / max(steps, 1), 1),
+        "expert_used": agent.name,
         "wall_s": round(time.perf_counter() - start, 2),
     }
 
@@ -99,14 +106,21 @@ def physics_cost(robot: str, terrain: str, steps: int = 400) -> float:
 def _config_key(expert: str, params: dict[str, Any], seconds: float, noise: float,
                 command: float = 0.2) -> str:
     config = {"expert": expert, "params": params, "seconds": seconds, "noise": noise}
-    if expert in ("stairs", "trot"):
-        # the expert's full parameter set, so a changed default is a new configuration
+    if expert in ("stairs", "trot", "auto"):
+        # the experts' full parameter sets, so a changed default is a new configuration
+        # (the trot's on a stair terrain, where its stairs mode is on)
         from locodata import robots
         from locodata.sim import make_expert
+        from locodata.sim.experts import trot_stairs
 
-        # (the trot's on a stair terrain, where its stairs mode is on)
-        where = "flat" if expert == "stairs" else "stairs:0.1"
-        config["describe"] = make_expert(expert, robots.get("go1"), where, **params).describe()
+        names = ["stairs", "trot"] if expert == "auto" else [expert]
+        for name in names:
+            where = "flat" if name == "stairs" else "stairs:0.1"
+            described = make_expert(name, robots.get("go1"), where, **params).describe()
+            config["describe" if name == expert else f"describe_{name}"] = described
+        if expert == "auto":
+            config["envelope"] = [trot_stairs.MIN_LEG_LENGTH, trot_stairs.MAX_STEP_PER_LEG,
+                                  trot_stairs.MAX_STAIR_SLOPE]
     if command != 0.2:
         config["command"] = command
     blob = json.dumps(config, sort_keys=True)
@@ -157,11 +171,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--seed0", type=int, default=0)
     ap.add_argument("--seconds", type=float, default=120.0)
-    ap.add_argument("--expert", default="stairs")
-    ap.add_argument("--params", default="{}", help="JSON overrides of the expert's options")
+    ap.add_argument("--expert", default="auto",
+                    help="auto (the trot's stairs mode inside its envelope, else the crawl),"
+                         " stairs (the crawl) or trot")
+    ap.add_argument("--params", default="{}",
+                    help="JSON overrides of the expert's options (not with auto)")
     ap.add_argument("--noise", type=float, default=0.0, help="DART action noise std")
-    ap.add_argument("--command", type=float, default=0.2,
-                    help="forward command vx in the observation (the crawl ignores it)")
+    ap.add_argument("--command", type=float, default=0.3,
+                    help="forward command vx (the trot follows it; the crawl ignores it)")
     ap.add_argument("--baseline", default="trot", help="baseline expert ('' for none)")
     ap.add_argument("--baseline-seeds", type=int, default=4)
     ap.add_argument("--workers", type=int, default=2)
@@ -169,13 +186,17 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--fresh", action="store_true", help="ignore earlier results in --jsonl")
     args = ap.parse_args(argv)
     params = json.loads(args.params)
+    if args.expert == "auto" and params:
+        ap.error("--params needs a concrete --expert (stairs or trot), not auto")
     key = _config_key(args.expert, params, args.seconds, args.noise, args.command)
-    base_key = _config_key(args.baseline, {}, args.seconds, args.noise, args.command)
+    base_params = BASELINE_PARAMS.get(args.baseline, {})
+    base_key = _config_key(args.baseline, base_params, args.seconds, args.noise, args.command)
     cells = _cells(args)
     tasks = [(r, t, args.seed0 + i, args.expert, args.seconds, params, args.noise, key,
               args.command) for r, t in cells for i in range(args.seeds)]
     if args.baseline:
-        tasks += [(r, t, args.seed0 + i, args.baseline, args.seconds, {}, args.noise, base_key,
+        tasks += [(r, t, args.seed0 + i, args.baseline, args.seconds, base_params, args.noise,
+                   base_key,
                    args.command)
                   for r, t in cells if t.startswith("stairs") for i in range(args.baseline_seeds)]
     args.jsonl.parent.mkdir(parents=True, exist_ok=True)
@@ -224,6 +245,7 @@ def summarize(args, cells, done, key, base_key) -> dict[str, Any]:
             if "expert_us" in r:
                 cost.append(r["expert_us"])
         cell = {"success": len(ok), "episodes": len(recs),
+                "expert": ",".join(sorted({r.get("expert_used", r["expert"]) for r in recs})),
                 "mean_vx": round(sum(r["mean_vx"] for r in ok) / len(ok), 4) if ok else None,
                 "mean_time": round(sum(r["sim_time"] for r in ok) / len(ok), 1) if ok else None}
         if args.baseline and terrain.startswith("stairs"):
@@ -233,14 +255,15 @@ def summarize(args, cells, done, key, base_key) -> dict[str, Any]:
             cell["baseline_success"] = sum(r["success"] for r in base)
             cell["baseline_episodes"] = len(base)
         table[f"{robot} {terrain}"] = cell
-    print(f"\n| robot | terrain | success | mean vx (m/s) | time to top (s) |"
+    print(f"\n| robot | terrain | expert | success | mean vx (m/s) | time to top (s) |"
           f"{' ' + args.baseline + ' |' if args.baseline else ''}", file=sys.stderr)
-    print("|---|---|---|---|---|" + ("---|" if args.baseline else ""), file=sys.stderr)
+    print("|---|---|---|---|---|---|" + ("---|" if args.baseline else ""), file=sys.stderr)
     for name, c in table.items():
         robot, terrain = name.split(" ")
         extra = (f" {c['baseline_success']}/{c['baseline_episodes']} |"
                  if "baseline_success" in c else (" |" if args.baseline else ""))
-        print(f"| {robot} | {terrain} | {c['success']}/{c['episodes']} | {c['mean_vx']} |"
+        print(f"| {robot} | {terrain} | {c['expert']} | {c['success']}/{c['episodes']} |"
+              f" {c['mean_vx']} |"
               f" {c['mean_time']} |{extra}", file=sys.stderr)
     physics = physics_cost(cells[0][0], cells[0][1]) if cells else 0.0
     expert_us = round(sum(cost) / len(cost), 1) if cost else None

@@ -127,7 +127,8 @@ def collect(
             episode's ``perturbation["action_noise_std"]``.
         pushes: random trunk pushes (recorded in each episode's ``perturbation``).
         successful_only: write only successful episodes (failures are counted, not stored).
-        command_vx: forward command, one speed or ``LO:HI`` drawn per episode.
+        command_vx: forward command, one speed or ``LO:HI`` drawn per episode; an expert with a
+            ``command_range`` (the trot on stairs: 0.1–0.5 m/s) gets and records it clamped.
         progress: called after every finished episode with (summary so far, result).
         backend: ``local`` (``workers`` processes on this machine) or ``ray`` (Ray tasks on a
             cluster, see :mod:`locodata.sim.collect_ray`); the data does not depend on it.

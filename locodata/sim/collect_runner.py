@@ -73,7 +73,7 @@ class EpisodeRunner:
         cfg = self.config
         lo, hi = cfg.command_vx
         vx = lo if hi <= lo else float(np.random.default_rng([task.seed, 0xC0]).uniform(lo, hi))
-        command = (vx, 0.0, 0.0)
+        command = (expert.followed_command(vx), 0.0, 0.0)
         started = time.perf_counter()
         obs, info = env.reset(seed=task.seed, options={"command": command})
         expert.reset(env.robot, env.terrain, seed=task.seed)

@@ -55,8 +55,9 @@ class Scale:
     noise: float = 0.2
     stair_noise: float | None = None  # None: ``noise``; the crawl may not tolerate 0.2
     flat_command_vx: float | str = 1.0  # or "LO:HI", drawn per episode
-    # the built-in stair crawl ignores the command (≈0.05 m/s); recording a crawl-like command
-    # lets the student tell the two behaviours apart from the command alone
+    # the stair crawl ignores the command (≈0.05 m/s) and the trot's stairs mode follows it
+    # (0.1–0.5 m/s, `auto` picks per robot); a slow stair command lets the student tell stair
+    # data from flat walking by the command alone
     stair_command_vx: float = 0.1
     command_from_data: bool = True
     eval_robots: str = "go1,stoch5,b1,b2,aliengo,stoch3"

@@ -5,8 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import locodata
 from locodata import robots
 from locodata.sim import LocoEnv, make_expert
+from locodata.sim.collect import collect
 from locodata.sim.experts.footing_kernel import (
     is_level,
     level_band,
@@ -14,7 +16,7 @@ from locodata.sim.experts.footing_kernel import (
     window_ground,
 )
 from locodata.sim.experts.trot import TrotExpert
-from locodata.sim.experts.trot_stairs import StairGait
+from locodata.sim.experts.trot_stairs import STAIRS_COMMAND_RANGE, StairGait, trot_climbs
 from locodata.sim.terrains import make_terrain
 
 
@@ -91,3 +93,25 @@ def test_stairs_mode_trot_is_deterministic_given_seed():
     a, speed_a = climb("b2", 0.09, seed=3)
     b, speed_b = climb("b2", 0.09, seed=3)
     assert speed_a == speed_b and a.success == b.success
+
+
+def test_auto_picks_the_trot_inside_its_envelope_and_the_crawl_outside():
+    assert make_expert("auto", robots.get("b2"), "stairs:0.17").name == "trot"
+    assert make_expert("auto", robots.get("aliengo"), "stairs:0.17").name == "trot"
+    # a step above a third of the leg, a stair steeper than 30°, or a small robot: the crawl
+    assert make_expert("auto", robots.get("aliengo"), "stairs:0.21").name == "stairs"
+    assert make_expert("auto", robots.get("b2"), "stairs:0.21").name == "stairs"
+    assert make_expert("auto", robots.get("go1"), "stairs:0.13").name == "stairs"
+    assert trot_climbs(robots.get("stoch3"), make_terrain("stairs:0.17"))
+    assert not trot_climbs(robots.get("stoch3"), make_terrain("slope:20"))
+
+
+def test_collect_records_the_stair_command_the_trot_follows(tmp_path):
+    collect(tmp_path / "ds", "b2", "stairs:0.13", episodes=1, seconds=1.0, command_vx=1.0)
+    ds = locodata.open(tmp_path / "ds")
+    assert ds.episodes["expert"].to_pylist() == ["trot"]
+    command = ds.episode(0)["command"]
+    lo, hi = STAIRS_COMMAND_RANGE
+    assert np.allclose(command[:, 0], hi) and hi < 1.0 and lo > 0.0
+    flat = make_expert("auto", robots.get("b2"), "flat")
+    assert flat.followed_command(1.0) == 1.0 and flat.command_range is None

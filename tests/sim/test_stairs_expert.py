@@ -23,7 +23,7 @@ from locodata.sim.terrains import make_terrain  # noqa: E402
 def _run(robot: str, terrain: str, seed: int, seconds: float, steps: int | None = None,
          **params):
     env = LocoEnv(robot, terrain, command=(0.2, 0.0, 0.0), episode_seconds=seconds)
-    expert = make_expert("auto", env.robot, env.terrain, **params)
+    expert = make_expert("stairs", env.robot, env.terrain, **params)
     obs, info = env.reset(seed=seed)
     expert.reset(env.robot, env.terrain, seed=seed)
     priv = info["privileged"]

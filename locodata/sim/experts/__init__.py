@@ -1,6 +1,7 @@
 """Experts: the registry, ``make_expert`` and the ``auto`` choice per terrain.
 
-Built in: ``trot`` (flat ground and slopes). ``stairs`` plugs in from
+Built in: ``trot`` (flat ground and slopes, and stairs within its measured envelope: ``auto``
+picks it there per robot). ``stairs`` plugs in from
 ``locodata/sim/experts/stairs.py``: that module calls :func:`register_expert` at import, and
 the registry imports it on first use. External RL experts: ``onnx:PATH``,
 ``torchscript:PATH`` or ``policy:PATH`` (by file suffix), see
@@ -20,13 +21,15 @@ from collections.abc import Callable
 
 from locodata.models import RobotSpec
 from locodata.sim.experts.base import Expert, ExpertError
+from locodata.sim.experts.trot_stairs import trot_climbs
 from locodata.sim.terrains import Terrain, make_terrain
 from locodata.terrain import TerrainSpec
 
 ExpertFactory = Callable[..., Expert]
 
 _REGISTRY: dict[str, ExpertFactory] = {}
-#: Which built-in expert ``auto`` picks for each terrain kind.
+#: Which built-in expert ``auto`` picks for each terrain kind (on stairs, robots inside the
+#: trot's measured envelope get the trot instead: :func:`resolve_expert_name`).
 AUTO_EXPERTS: dict[str, str] = {"flat": "trot", "slope": "trot", "rough-slope": "trot",
                                 "stairs": "stairs"}
 #: Modules imported on first use of an expert name (the plug-in hook for built-ins).
@@ -56,11 +59,19 @@ def available_experts() -> list[str]:
     return sorted(_REGISTRY)
 
 
-def resolve_expert_name(name: str, terrain: Terrain | TerrainSpec | str) -> str:
-    """The concrete expert name for ``name`` on a terrain (``auto`` → per terrain kind)."""
+def resolve_expert_name(name: str, terrain: Terrain | TerrainSpec | str,
+                        robot: RobotSpec | None = None) -> str:
+    """The concrete expert name for ``name`` on a terrain (``auto`` → per terrain kind).
+
+    On stairs, ``auto`` with a robot picks the trot (its stairs mode) inside the measured
+    envelope of :func:`~locodata.sim.experts.trot_stairs.trot_climbs` and the ``stairs`` crawl
+    elsewhere.
+    """
     t = make_terrain(terrain)
     if name != "auto":
         return name
+    if robot is not None and trot_climbs(robot, t):
+        return "trot"
     chosen = AUTO_EXPERTS.get(t.kind)
     if chosen is None:
         raise ExpertError(f"expert 'auto': no built-in expert for terrain '{t.name}'")
@@ -94,7 +105,7 @@ def make_expert(name: str, robot: RobotSpec, terrain: Terrain | TerrainSpec | st
         kind, _, path = name.partition(":")
         return PolicyFileExpert(path, robot, t, kind=None if kind == "policy" else kind,
                                 **options)
-    concrete = resolve_expert_name(name, t)
+    concrete = resolve_expert_name(name, t, robot)
     _load_plugin(concrete)
     factory = _REGISTRY.get(concrete)
     if factory is None:

@@ -42,10 +42,21 @@ class Expert(ABC):
     ``default_noise`` (the DART noise std ``locodata collect`` uses with this expert unless
     ``--noise`` is given: how much exploration noise the expert still recovers from) and may
     override :meth:`describe` to record their parameters in the dataset's provenance.
+    ``command_range`` (m/s), where set, is the forward speed range the expert follows:
+    ``locodata collect`` clamps each episode's commanded speed into it, so the command
+    recorded with the data is the one that was followed.
     """
 
     name: str = "expert"
     default_noise: float = DEFAULT_DART_NOISE
+    command_range: tuple[float, float] | None = None
+
+    def followed_command(self, vx: float) -> float:
+        """The forward command this expert follows when ``vx`` is asked for."""
+        if self.command_range is None:
+            return float(vx)
+        lo, hi = self.command_range
+        return float(min(max(vx, lo), hi))
 
     @abstractmethod
     def reset(self, robot: RobotSpec, terrain: Terrain, seed: int | None = None) -> None:

@@ -24,8 +24,8 @@ nearest x where the ground is level from ``foot radius + tread_margins[0]`` behi
 ``foot radius + tread_margins[1]`` ahead and stays in that level band for the rest of the
 swing; a swing rises to ``clearance`` above the higher level before it moves across; the trunk
 pitch and height follow the ground averaged under the front and rear hips; stance anchors are
-held at their touchdown points; and the heading and the line through the start point are
-held. Measured on 13 and 17 cm stairs in docs/experts.md.
+held at their touchdown points; the heading and the line through the start point are held;
+and the forward command is followed up to 0.5 m/s. Measured in docs/experts.md.
 
 The per-step work for all four legs is one compiled kernel
 (:mod:`locodata.sim.experts.trot_kernel`); this class holds the parameters and state.
@@ -49,7 +49,11 @@ from locodata.models import RobotSpec
 from locodata.sim.experts import trot_kernel as K
 from locodata.sim.experts.base import Expert
 from locodata.sim.experts.kinematics import LegKinematics
-from locodata.sim.experts.trot_stairs import StairGait
+from locodata.sim.experts.trot_stairs import (
+    STAIRS_COMMAND_RANGE,
+    STAIRS_DEFAULT_NOISE,
+    StairGait,
+)
 from locodata.sim.model import CONTROL_DT
 from locodata.sim.terrains import Terrain, make_terrain
 
@@ -76,8 +80,8 @@ class TrotExpert(Expert):
         speed_ki: integral gain (1/s) on the speed error, added to the command the gait uses
             (bounded to 30 % of the command + 0.05 m/s).
         stairs: stairs mode; None: on exactly when the terrain is ``stairs``. In stairs mode
-            ``stair_gait`` replaces ``heading_gain``, ``yaw_kp``, ``yaw_kd`` and
-            ``anchor_follow``.
+            ``stair_gait`` replaces ``period_scale``, ``heading_gain``, ``yaw_kp``, ``yaw_kd``
+            and ``anchor_follow``.
         stair_gait: the stairs-mode parameters (a StairGait or a dict of its fields).
     """
 
@@ -123,7 +127,10 @@ class TrotExpert(Expert):
         self.terrain = make_terrain(terrain)
         kin = LegKinematics(robot)
         leg = robot.leg_length
-        self.period = o["period_scale"] * math.sqrt(leg / 0.44)
+        stairs = o["stairs"]
+        self.stairs_mode = bool(self.terrain.kind == "stairs" if stairs is None else stairs)
+        scale = self.stair_gait.period_scale if self.stairs_mode else o["period_scale"]
+        self.period = scale * math.sqrt(leg / 0.44)
         mass = float(robot.mass)
         h0 = float(robot.nominal_height - robot.foot_radius)
         p = np.zeros(K.N_PARAMS)
@@ -155,8 +162,8 @@ class TrotExpert(Expert):
         p[K.P_HEIGHT_FILTER] = 0.3
         p[K.P_BALANCE] = o["balance"]
         p[K.P_SPEED_KI] = o["speed_ki"]
-        stairs = o["stairs"]
-        self.stairs_mode = bool(self.terrain.kind == "stairs" if stairs is None else stairs)
+        self.default_noise = STAIRS_DEFAULT_NOISE if self.stairs_mode else TrotExpert.default_noise
+        self.command_range = STAIRS_COMMAND_RANGE if self.stairs_mode else None
         if self.stairs_mode:
             self._set_stairs(p, robot)
         self.params = p
@@ -191,6 +198,7 @@ class TrotExpert(Expert):
         p[K.P_YAW_KP] = gait.yaw_kp
         p[K.P_YAW_KD] = gait.yaw_kd
         p[K.P_HEADING_GAIN] = gait.heading_gain
+        p[K.P_MAX_SPEED] = STAIRS_COMMAND_RANGE[1]
 
     # -------------------------------------------------------------------------------- act
     def act(self, observation: dict[str, np.ndarray],

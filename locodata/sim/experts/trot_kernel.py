@@ -36,8 +36,8 @@ PAIR_OFFSETS = np.array([0.0, 0.5, 0.5, 0.0])
  P_YAW_CLIP, P_HEADING_GAIN, P_YAW_KP, P_YAW_KD, P_YAW_INERTIA, P_ANCHOR_FOLLOW, P_L1, P_L2,
  P_FOOT_RADIUS, P_HIP_DX, P_REACH_MIN, P_REACH_MAX, P_HEIGHT_FILTER, P_BALANCE,
  P_SPEED_KI, P_STAIRS, P_MARGIN_BACK, P_MARGIN_FRONT, P_PITCH_WINDOW, P_LIFT_FIRST,
- P_STAIR_CLEARANCE, P_REAR_CLEARANCE, P_LATERAL_GAIN) = range(39)
-N_PARAMS = 39
+ P_STAIR_CLEARANCE, P_REAR_CLEARANCE, P_LATERAL_GAIN, P_MAX_SPEED) = range(40)
+N_PARAMS = 40
 # scalar state
 (S_PHI, S_Z_REF, S_YAW_REF, S_HEADING, S_X_REF, S_Y_REF, S_INIT, S_VX, S_VY, S_VZ,
  S_VI_X, S_VI_Y, S_LINE_X, S_LINE_Y) = range(14)
@@ -242,9 +242,10 @@ def trot_step(p, hip, lateral, nominal_xy, kp, q_default, code, tparams, hf,
     s[S_HEADING] += cmd[2] * dt
     # slow integral on the heading-frame speed error: the command the gait actually uses
     ch, sh = math.cos(yaw), math.sin(yaw)
-    ex = cmd[0] - (ch * s[S_VX] + sh * s[S_VY])
+    cmd_x = min(cmd[0], p[P_MAX_SPEED]) if stairs else cmd[0]
+    ex = cmd_x - (ch * s[S_VX] + sh * s[S_VY])
     ey = cmd[1] - (-sh * s[S_VX] + ch * s[S_VY])
-    lim_x = 0.3 * abs(cmd[0]) + 0.05
+    lim_x = 0.3 * abs(cmd_x) + 0.05
     lim_y = 0.3 * abs(cmd[1]) + 0.05
     # conditional integration (no wind-up while accelerating from standstill or after a push)
     if abs(ex) < 0.5 * lim_x:
@@ -252,7 +253,7 @@ def trot_step(p, hip, lateral, nominal_xy, kp, q_default, code, tparams, hf,
     if abs(ey) < 0.5 * lim_y:
         s[S_VI_Y] = min(max(s[S_VI_Y] + p[P_SPEED_KI] * ey * dt, -lim_y), lim_y)
     vcmd = np.empty(3)
-    vcmd[0] = cmd[0] + s[S_VI_X]
+    vcmd[0] = cmd_x + s[S_VI_X]
     vcmd[1] = cmd[1] + s[S_VI_Y]
     if abs(cmd[1]) > 1e-6 or abs(cmd[2]) > 1e-6:
         s[S_LINE_X] = base[0]  # a commanded sideways or turning motion moves the line along

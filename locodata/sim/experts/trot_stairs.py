@@ -13,7 +13,11 @@ Example:
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from locodata.models import RobotSpec
+    from locodata.sim.terrains import Terrain
 
 
 @dataclass(frozen=True)
@@ -21,6 +25,8 @@ class StairGait:
     """Stairs-mode parameters of the trot.
 
     Attributes:
+        period_scale: gait period at L = 0.44 m (s), scaled with √(L/0.44) as on flat ground;
+            shorter than the flat trot's 0.30 s (shorter stance phases, fewer unloaded feet).
         tread_margins: level ground a foothold needs behind and ahead of it beyond the foot
             radius (m): keeps feet off the nosing behind and away from the riser ahead.
         lift_first: swing fraction from which the foot moves across; before it the foot only
@@ -39,6 +45,7 @@ class StairGait:
         heading_gain: heading error → yaw rate used in foot placement (1/s).
     """
 
+    period_scale: float = 0.25
     tread_margins: tuple[float, float] = (0.04, 0.06)
     lift_first: float = 0.3
     clearance: float = 0.03
@@ -52,6 +59,8 @@ class StairGait:
     heading_gain: float = 2.0
 
     def __post_init__(self) -> None:
+        if self.period_scale <= 0.0:
+            raise ValueError(f"period_scale must be positive, got {self.period_scale}")
         if not 0.0 <= self.lift_first < 0.85:
             raise ValueError(f"lift_first must be in [0, 0.85), got {self.lift_first}")
         margins = tuple(float(m) for m in self.tread_margins)
@@ -77,3 +86,36 @@ class StairGait:
         out = asdict(self)
         out["tread_margins"] = list(self.tread_margins)
         return out
+
+
+#: The measured envelope of the stairs mode (docs/experts.md): the robots and stairs on which
+#: ``auto`` picks the trot over the crawl. Every cell inside it climbed 20/20 in the benchmark.
+MIN_LEG_LENGTH = 0.5  # m: smaller robots (Go1, A1, Lite3) keep the crawl
+MAX_STEP_PER_LEG = 0.33  # riser height / leg length
+MAX_STAIR_SLOPE = 0.58  # riser / tread, about 30°
+#: DART noise the stairs mode collects with by default: the crawl's, so that a stair terrain
+#: has one default whichever expert ``auto`` picks per robot (σ 0.1 was measured too).
+STAIRS_DEFAULT_NOISE = 0.05
+#: Forward speeds (m/s) the stairs mode follows (≥ 58 of 60 climbs at 13 and 17 cm from 0.1 to
+#: 0.7 m/s; 44/60 at 0.05 m/s); ``locodata collect`` clamps stair commands into it.
+STAIRS_COMMAND_RANGE = (0.1, 0.5)
+
+
+def trot_climbs(robot: RobotSpec, terrain: Terrain) -> bool:
+    """Whether ``auto`` picks the trot's stairs mode for this robot on this stair terrain.
+
+    Example:
+        >>> from locodata import robots
+        >>> from locodata.sim.terrains import make_terrain
+        >>> trot_climbs(robots.get("b2"), make_terrain("stairs:0.17"))
+        True
+        >>> trot_climbs(robots.get("go1"), make_terrain("stairs:0.13"))
+        False
+    """
+    if terrain.kind != "stairs":
+        return False
+    height = float(terrain.spec.params["step_height"])
+    tread = float(terrain.spec.params["tread"])
+    leg = float(robot.leg_length)
+    return (leg >= MIN_LEG_LENGTH and height <= MAX_STEP_PER_LEG * leg
+            and height <= MAX_STAIR_SLOPE * tread)
