@@ -31,7 +31,8 @@ def collect(
     resume: Annotated[bool, typer.Option("--resume", help="complete an interrupted run")] = False,
     noise: Annotated[float | None, typer.Option(
         help="DART noise std on the applied action, for every task (0 = off); default: each"
-             " expert's own (trot 0.2, stairs 0.05, policy files 0.2)",
+             " expert's own (trot 0.2, 0.05 in its stairs mode; stairs 0.05; policy files"
+             " 0.2)",
         show_default="expert default")] = None,
     pushes: Annotated[bool, typer.Option("--pushes", help="random trunk pushes")] = False,
     successful_only: Annotated[bool, typer.Option(

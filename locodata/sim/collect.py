@@ -68,6 +68,9 @@ def _done_tasks(out: Path, config: CollectConfig) -> int:
     if stored is None:
         raise CollectError(f"{out}: not a dataset written by locodata collect; cannot resume")
     wanted = config.fingerprint()
+    if "experts" not in stored:
+        # runs stored before ``auto`` chose per robot: their experts followed the terrain alone
+        stored = {**stored, "experts": _terrain_only_experts(stored, config)}
     # runs stored before per-expert noise defaults have no noise_by_terrain: their one
     # explicit noise applied to every task, so matching "noise" matches it
     diff = [k for k in wanted if stored.get(k) != wanted[k]
@@ -76,12 +79,30 @@ def _done_tasks(out: Path, config: CollectConfig) -> int:
         hint = ""
         if "noise" in diff and stored.get("noise") is not None:
             hint = f" (the stored run used --noise {stored['noise']:g})"
+        elif "experts" in diff:
+            hint = (" (the expert of some robot and terrain differs: `auto` on stairs now runs the"
+                    " trot's stairs mode for larger robots; use a new --out, or --expert stairs"
+                    " to keep the crawl)")
         raise ResumeMismatchError(
             f"{out}: --resume with different parameters ({', '.join(diff)}) than the stored"
             f" run{hint}", diff
         )
     tasks = [json.loads(e).get("task", -1) for e in ds.episodes["extra"].to_pylist()]
     return max(tasks, default=-1) + 1
+
+
+def _terrain_only_experts(stored: dict, config: CollectConfig) -> dict[str, dict[str, str]]:
+    from locodata.sim.experts import ExpertError, resolve_expert_name
+
+    out: dict[str, dict[str, str]] = {}
+    for robot in stored.get("robots", []):
+        for terrain in stored.get("terrains", []):
+            try:
+                name = resolve_expert_name(str(stored.get("expert", config.expert)), terrain)
+            except ExpertError:
+                name = "?"
+            out.setdefault(robot, {})[terrain] = name
+    return out
 
 
 # -------------------------------------------------------------------------------- collect

@@ -57,6 +57,8 @@ class CollectConfig:
     successful_only: bool = False
     command_vx: tuple[float, float] = (1.0, 1.0)
     terrain_noise: tuple[float, ...] = ()
+    #: the concrete expert of each (robot id, terrain): ``auto`` picks per terrain and robot
+    resolved_experts: tuple[tuple[str, str, str], ...] = ()
 
     def noise_for(self, terrain: str) -> float:
         """The DART noise std of the episodes on ``terrain`` (one of ``terrains``)."""
@@ -80,7 +82,15 @@ class CollectConfig:
             "pushes": self.pushes,
             "successful_only": self.successful_only,
             "command_vx": list(self.command_vx),
+            "experts": self.experts_by_cell(),
         }
+
+    def experts_by_cell(self) -> dict[str, dict[str, str]]:
+        """``{robot id: {terrain: expert name}}`` of the experts that run each cell."""
+        out: dict[str, dict[str, str]] = {}
+        for robot, terrain, name in self.resolved_experts:
+            out.setdefault(robot, {})[terrain] = name
+        return out
 
 
 @dataclass(frozen=True)
@@ -175,12 +185,15 @@ def make_config(
         raise CollectError(f"noise must be >= 0, got {noise}")
     names = [str(t) for t in dict.fromkeys(str(t) for t in terrain_specs)]
     defaults: dict[str, set[float]] = {name: set() for name in names}
+    resolved = []
     for robot in specs:
         build_model(robot, "flat")
         for name in names:
             terrain = make_terrain(name)
             check_feasible(terrain, robot)
-            defaults[name].add(float(make_expert(expert, robot, terrain).default_noise))
+            agent = make_expert(expert, robot, terrain)
+            defaults[name].add(float(agent.default_noise))
+            resolved.append((robot.id, name, agent.name))
     for name, values in defaults.items():
         if noise is None and len(values) > 1:
             raise CollectError(f"expert '{expert}' on terrain '{name}' declares different default"
@@ -193,4 +206,5 @@ def make_config(
         command_vx=_parse_command(command_vx),
         terrain_noise=tuple(float(noise) if noise is not None else defaults[name].pop()
                             for name in names),
+        resolved_experts=tuple(resolved),
     )

@@ -404,10 +404,14 @@ def evaluate(
         for name in names:
             terrain = make_terrain(name)
             check_feasible(terrain, robot)
-            if is_expert:
-                make_expert(expert, robot, terrain)
+            agent = make_expert(expert, robot, terrain) if is_expert else None
             vx, source, pace = _command_for(terrain.spec, float(command_vx), by_skill,
                                             command_from_data)
+            if agent is not None and agent.followed_command(vx) != vx:
+                # an expert with a command range (the trot on stairs) is given what it follows
+                vx = agent.followed_command(vx)
+                source += f", clamped to the {agent.name} expert's range"
+                pace = min(pace, abs(vx))
             role = roles.get(robot.id, "ZS" if roles else "")
             cells.append(CellResult(
                 robot=robot.id, terrain=name, role=role,

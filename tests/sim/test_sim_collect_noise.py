@@ -117,3 +117,38 @@ def test_a_run_stored_before_noise_defaults_resumes_with_its_explicit_noise(tmp_
     assert summary.skipped == 1 and summary.episodes == 1
     rows = locodata.open(out).episodes.to_pylist()
     assert [json.loads(r["perturbation"])["action_noise_std"] for r in rows] == [0.2, 0.2]
+
+
+def test_a_run_stored_before_auto_chose_per_robot_does_not_resume_onto_another_expert(
+        tmp_path, monkeypatch):
+    """Old manifests have no ``experts``: their ``auto`` ran the crawl on every stair cell."""
+    new_fingerprint = CollectConfig.fingerprint
+
+    def old_fingerprint(self):
+        params = new_fingerprint(self)
+        del params["experts"]
+        return params
+
+    def stop_after_one(summary, result):
+        raise KeyboardInterrupt
+
+    runs = {}
+    for robot in ("b2", "go1"):
+        out = tmp_path / robot
+        args = dict(robots=robot, terrains="stairs:0.13", episodes=2, seconds=0.5, seed=1)
+        with monkeypatch.context() as patch:
+            patch.setattr(CollectConfig, "fingerprint", old_fingerprint)
+            with pytest.raises(KeyboardInterrupt):
+                collect(out, **args, progress=stop_after_one)
+        assert "experts" not in locodata.open(out).manifest.extra["collect"]
+        runs[robot] = (out, args)
+    out, args = runs["b2"]  # auto now runs the trot for B2 on 13 cm stairs
+    with pytest.raises(locodata.LocoDataError, match=r"experts.*trot's stairs mode"):
+        collect(out, **args, resume=True)
+    out, args = runs["go1"]  # Go1 keeps the crawl: the old run resumes
+    summary = collect(out, **args, resume=True)
+    assert summary.skipped == 1 and summary.episodes == 1
+    assert locodata.open(out).episodes["expert"].to_pylist() == ["stairs", "stairs"]
+    fresh = make_config("b2,go1", "stairs:0.13", episodes=1, seconds=1.0)
+    assert fresh.fingerprint()["experts"] == {"b2": {"stairs:0.13": "trot"},
+                                              "go1": {"stairs:0.13": "stairs"}}

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -89,10 +91,38 @@ def test_without_stairs_mode_the_trot_falls_on_the_same_stairs():
     assert not env.success and env.termination == "fall"
 
 
-def test_stairs_mode_trot_is_deterministic_given_seed():
-    a, speed_a = climb("b2", 0.09, seed=3)
-    b, speed_b = climb("b2", 0.09, seed=3)
-    assert speed_a == speed_b and a.success == b.success
+def actions_of(expert, env, seed, steps):
+    obs, info = env.reset(seed=seed)
+    expert.reset(env.robot, env.terrain, seed=seed)
+    out = []
+    for _ in range(steps):
+        out.append(expert.act(obs, info["privileged"]))
+        obs, _, terminated, truncated, info = env.step(out[-1])
+        if terminated or truncated:
+            break
+    return np.array(out)
+
+
+def test_stairs_mode_is_deterministic_and_reset_clears_its_state():
+    env = LocoEnv("b2", "stairs:0.13", command=(0.3, 0, 0), episode_seconds=8)
+    expert = make_expert("trot", env.robot, env.terrain)
+    first = actions_of(expert, env, 3, 300)
+    other = actions_of(expert, env, 7, 300)  # the same expert object, another episode
+    again = actions_of(expert, env, 3, 300)
+    assert np.array_equal(first, again) and not np.array_equal(first[:50], other[:50])
+    assert expert.stairs_mode and len(first) == 300
+
+
+def test_flat_trot_actions_match_the_kernel_before_the_stairs_mode():
+    """Reference actions recorded with the trot kernel before the stairs mode existed."""
+    ref = np.load(Path(__file__).parent / "data" / "trot_flat_reference.npz")
+    cases = {"go1_flat": ("go1", "flat", (0.8, 0.0, 0.2)),
+             "b2_slope25": ("b2", "slope:25", (0.6, 0.0, 0.0))}
+    for key, (robot, terrain, command) in cases.items():
+        env = LocoEnv(robot, terrain, command=command, episode_seconds=2.0)
+        expert = make_expert("trot", env.robot, env.terrain)
+        assert not expert.stairs_mode
+        np.testing.assert_allclose(actions_of(expert, env, 2, 40), ref[key], atol=1e-6)
 
 
 def test_auto_picks_the_trot_inside_its_envelope_and_the_crawl_outside():
@@ -104,6 +134,7 @@ def test_auto_picks_the_trot_inside_its_envelope_and_the_crawl_outside():
     assert make_expert("auto", robots.get("go1"), "stairs:0.13").name == "stairs"
     assert trot_climbs(robots.get("stoch3"), make_terrain("stairs:0.17"))
     assert not trot_climbs(robots.get("stoch3"), make_terrain("slope:20"))
+    assert not trot_climbs(robots.get("b2"), make_terrain("stairs:0.08:tread=0.15"))
 
 
 def test_collect_records_the_stair_command_the_trot_follows(tmp_path):
@@ -113,5 +144,43 @@ def test_collect_records_the_stair_command_the_trot_follows(tmp_path):
     command = ds.episode(0)["command"]
     lo, hi = STAIRS_COMMAND_RANGE
     assert np.allclose(command[:, 0], hi) and hi < 1.0 and lo > 0.0
+    assert ds.episodes["command"].to_pylist() == [[hi, 0.0, 0.0]]
     flat = make_expert("auto", robots.get("b2"), "flat")
     assert flat.followed_command(1.0) == 1.0 and flat.command_range is None
+
+
+def test_without_level_ground_the_foothold_is_left_free():
+    from locodata.sim.experts import trot_kernel as K
+
+    env = LocoEnv("b2", "slope:25", command=(0.3, 0, 0), episode_seconds=12)
+    expert = make_expert("trot", env.robot, env.terrain, stairs=True)
+    obs, info = env.reset(seed=0)
+    expert.reset(env.robot, env.terrain, seed=0)
+    bands = set()
+    for _ in range(500):
+        obs, _, terminated, truncated, info = env.step(expert.act(obs, info["privileged"]))
+        for leg in np.flatnonzero(expert.in_swing):
+            on_ramp = min(expert.legs[leg, K.L_LIFTOFF], expert.legs[leg, K.L_FOOTHOLD]) > 1.2
+            if on_ramp and expert.legs[leg, K.L_BAND_LO] < K.NO_BAND:
+                bands.add((expert.legs[leg, K.L_BAND_LO], expert.legs[leg, K.L_BAND_HI]))
+        if terminated or truncated:
+            break
+    assert bands == {(-K.NO_BAND, K.NO_BAND)}
+
+
+def test_a_commanded_turn_on_stairs_drags_the_heading_along():
+    from locodata.sim.experts import trot_kernel as K
+
+    env = LocoEnv("b2", "stairs:0.05", command=(0.2, 0.0, 0.6), episode_seconds=6)
+    expert = make_expert("trot", env.robot, env.terrain)
+    obs, info = env.reset(seed=0)
+    expert.reset(env.robot, env.terrain, seed=0)
+    errors = []
+    for _ in range(250):
+        obs, _, terminated, truncated, info = env.step(expert.act(obs, info["privileged"]))
+        w, x, y, z = info["privileged"]["base_quat"]
+        yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        errors.append(abs((expert.scalars[K.S_HEADING] - yaw + np.pi) % (2 * np.pi) - np.pi))
+        if terminated or truncated:
+            break
+    assert max(errors) <= 0.3 + 0.1

@@ -58,6 +58,9 @@ from locodata.sim.model import CONTROL_DT
 from locodata.sim.terrains import Terrain, make_terrain
 
 GRAVITY = 9.81
+#: Options that the stairs mode's StairGait replaces (left out of ``describe()`` there).
+STAIRS_REPLACES = ("period_scale", "swing_height", "heading_gain", "yaw_kp", "yaw_kd",
+                   "anchor_follow")
 
 
 class TrotExpert(Expert):
@@ -80,8 +83,9 @@ class TrotExpert(Expert):
         speed_ki: integral gain (1/s) on the speed error, added to the command the gait uses
             (bounded to 30 % of the command + 0.05 m/s).
         stairs: stairs mode; None: on exactly when the terrain is ``stairs``. In stairs mode
-            ``stair_gait`` replaces ``period_scale``, ``heading_gain``, ``yaw_kp``, ``yaw_kd``
-            and ``anchor_follow``.
+            ``stair_gait`` replaces ``period_scale``, ``swing_height`` (its ``clearance``),
+            ``heading_gain``, ``yaw_kp``, ``yaw_kd``, ``anchor_follow`` and the 0.3 s height
+            filter.
         stair_gait: the stairs-mode parameters (a StairGait or a dict of its fields).
     """
 
@@ -105,8 +109,11 @@ class TrotExpert(Expert):
 
     def describe(self) -> dict[str, Any]:
         out = {"name": self.name, "period": round(self.period, 4), "duty": 0.5,
-               **self.options, "stairs": self.stairs_mode}
+               **{k: v for k, v in self.options.items() if k != "stairs"}}
         if self.stairs_mode:
+            for key in STAIRS_REPLACES:
+                out.pop(key)
+            out["stairs"] = True
             out["stair_gait"] = self.stair_gait.as_dict()
         return out
 
@@ -162,7 +169,7 @@ class TrotExpert(Expert):
         p[K.P_HEIGHT_FILTER] = 0.3
         p[K.P_BALANCE] = o["balance"]
         p[K.P_SPEED_KI] = o["speed_ki"]
-        self.default_noise = STAIRS_DEFAULT_NOISE if self.stairs_mode else TrotExpert.default_noise
+        self.default_noise = STAIRS_DEFAULT_NOISE if self.stairs_mode else type(self).default_noise
         self.command_range = STAIRS_COMMAND_RANGE if self.stairs_mode else None
         if self.stairs_mode:
             self._set_stairs(p, robot)

@@ -11,7 +11,12 @@ import math
 
 import numpy as np
 
-from locodata.sim.experts.footing_kernel import level_band, nearest_level_x, window_ground
+from locodata.sim.experts.footing_kernel import (
+    is_level,
+    level_band,
+    nearest_level_x,
+    window_ground,
+)
 from locodata.sim.experts.leg_ik_kernel import foot_to_joints
 from locodata.sim.kernels import (
     O_ANG_VEL,
@@ -191,6 +196,7 @@ def trot_step(p, hip, lateral, nominal_xy, kp, q_default, code, tparams, hf,
     """One control step of the trot: updates ``s``/``legs`` and writes ``action`` (12)."""
     dt = p[P_DT]
     stairs = p[P_STAIRS] > 0.0
+    hold = stairs and abs(cmd[2]) < 1e-6  # a commanded turn drags the heading along again
     # rotation world <- body from the quaternion (w, x, y, z)
     w, qx, qy, qz = quat[0], quat[1], quat[2], quat[3]
     n = w * w + qx * qx + qy * qy + qz * qz
@@ -299,7 +305,7 @@ def trot_step(p, hip, lateral, nominal_xy, kp, q_default, code, tparams, hf,
 
     # Raibert footholds (until 70 % of swing), planned for the end of the hold
     c, sn = math.cos(yaw_pred), math.sin(yaw_pred)
-    wz = vcmd[2] + min(max(p[P_HEADING_GAIN] * _heading_error(s, yaw_pred, stairs), -0.5), 0.5)
+    wz = vcmd[2] + min(max(p[P_HEADING_GAIN] * _heading_error(s, yaw_pred, hold), -0.5), 0.5)
     for leg in range(4):
         u_end = (legs[leg, L_SWING_T] + dt) / p[P_T_SWING]
         if legs[leg, L_SWING] == 0.0 or u_end >= 0.7:
@@ -323,8 +329,11 @@ def trot_step(p, hip, lateral, nominal_xy, kp, q_default, code, tparams, hf,
             if legs[leg, L_BAND_LO] >= NO_BAND:
                 xs = nearest_level_x(code, tparams, hf, tx, ty, p[P_MARGIN_BACK],
                                      p[P_MARGIN_FRONT])
-                lo, hi = level_band(code, tparams, hf, xs, ty, p[P_MARGIN_BACK],
-                                    p[P_MARGIN_FRONT])
+                if is_level(code, tparams, hf, xs, ty, p[P_MARGIN_BACK], p[P_MARGIN_FRONT]):
+                    lo, hi = level_band(code, tparams, hf, xs, ty, p[P_MARGIN_BACK],
+                                        p[P_MARGIN_FRONT])
+                else:  # no level ground in reach (a ramp): the Raibert foothold stays free
+                    lo, hi = -NO_BAND, NO_BAND
                 legs[leg, L_BAND_LO] = lo
                 legs[leg, L_BAND_HI] = hi
             tx = min(max(tx, legs[leg, L_BAND_LO]), legs[leg, L_BAND_HI])
@@ -341,7 +350,7 @@ def trot_step(p, hip, lateral, nominal_xy, kp, q_default, code, tparams, hf,
     if stairs and code != 0:
         z_target = window_ground(code, tparams, hf, px, py, 0.5 * p[P_HIP_DX]) + p[P_H0]
     s[S_Z_REF] += dt / (p[P_HEIGHT_FILTER] + dt) * (z_target - s[S_Z_REF])
-    heading_err = _heading_error(s, yaw_pred, stairs)
+    heading_err = _heading_error(s, yaw_pred, hold)
     s[S_YAW_REF] = yaw_pred + min(max(heading_err, -p[P_YAW_CLIP]), p[P_YAW_CLIP])
     cy, sy = math.cos(s[S_YAW_REF]), math.sin(s[S_YAW_REF])
     lim = p[P_REF_LEAD]
@@ -416,7 +425,7 @@ def trot_step(p, hip, lateral, nominal_xy, kp, q_default, code, tparams, hf,
     if n_stance > 0:
         torque_scale = 0.0
         if n_stance >= 2 and p[P_YAW_KP] > 0.0:
-            err = _heading_error(s, yaw, stairs)
+            err = _heading_error(s, yaw, hold)
             torque = p[P_YAW_INERTIA] * (p[P_YAW_KP] * err - p[P_YAW_KD] * (yaw_rate - vcmd[2]))
             torque_scale = torque / max(r2_sum, 1e-6)
         share = np.empty(4)

@@ -91,6 +91,7 @@ class StairGait:
 #: The measured envelope of the stairs mode (docs/experts.md): the robots and stairs on which
 #: ``auto`` picks the trot over the crawl. Every cell inside it climbed 20/20 in the benchmark.
 MIN_LEG_LENGTH = 0.5  # m: smaller robots (Go1, A1, Lite3) keep the crawl
+MIN_TREAD = 0.30  # m: only 0.30 m treads were measured
 MAX_STEP_PER_LEG = 0.33  # riser height / leg length
 MAX_STAIR_SLOPE = 0.58  # riser / tread, about 30°
 #: DART noise the stairs mode collects with by default: the crawl's, so that a stair terrain
@@ -117,5 +118,5 @@ def trot_climbs(robot: RobotSpec, terrain: Terrain) -> bool:
     height = float(terrain.spec.params["step_height"])
     tread = float(terrain.spec.params["tread"])
     leg = float(robot.leg_length)
-    return (leg >= MIN_LEG_LENGTH and height <= MAX_STEP_PER_LEG * leg
-            and height <= MAX_STAIR_SLOPE * tread)
+    return (leg >= MIN_LEG_LENGTH and tread >= MIN_TREAD - 1e-9
+            and height <= MAX_STEP_PER_LEG * leg and height <= MAX_STAIR_SLOPE * tread)
