@@ -30,8 +30,10 @@ def test_cells_and_episodes(expert_results):
     assert flat.successes == 2 and flat.passed
     assert flat.speed_error is not None and flat.speed_error < 0.25
     stairs = res.cell("go1", "stairs:0.13")
-    # the flat trot cannot climb 8 steps in 2 s
+    # the trot (in its stairs mode) cannot climb 8 steps in 2 s; it is given the command it
+    # follows there
     assert stairs.successes == 0 and not stairs.passed
+    assert stairs.command == [0.5, 0.0, 0.0]
     assert stairs.steps_climbed is not None and stairs.progress is not None
     for e in res.episodes:
         assert e.steps <= 100 and e.termination in ("time_limit", "fall", "success")
@@ -68,7 +70,8 @@ def test_formats_round_trip(expert_results, tmp_path):
     md = res.to_markdown()
     assert "| Robot | Mode | flat | stairs:0.13 |" in md
     assert "| go1 | — | ✓ 2/2" in md and "✗ 0/2" in md
-    assert "`stairs:0.13`: vx 1 m/s (--command-vx), limit 2 s" in md
+    assert ("`stairs:0.13`: vx 0.5 m/s (--command-vx, clamped to the trot expert's range),"
+            " limit 2 s") in md
     rows = list(csv.DictReader(io.StringIO(res.to_csv())))
     assert [r["terrain"] for r in rows] == ["flat", "stairs:0.13"]
     assert rows[0]["passed"] == "True" and float(rows[0]["success_rate"]) == 1.0
