@@ -67,6 +67,8 @@ def test_stairs_mode_is_on_for_stairs_only_and_reported():
     assert not TrotExpert(go1, "stairs:0.1", stairs=False).stairs_mode
     described = TrotExpert(go1, "stairs:0.1", stair_gait={"clearance": 0.05}).describe()
     assert described["stairs"] and described["stair_gait"]["clearance"] == 0.05
+    assert "yaw_kp" not in described and "period_scale" not in described  # replaced there
+    assert "stairs" not in TrotExpert(go1, "flat").describe()
     assert "stair_gait" not in TrotExpert(go1, "flat").describe()
 
 
