@@ -40,7 +40,9 @@ def _torchrun(nproc: int, *args: str, timeout: float = 300) -> subprocess.Comple
 def _failure(proc: subprocess.CompletedProcess) -> str:
     """The error lines of a failed torchrun (its own summary hides the ranks' tracebacks)."""
     lines = proc.stderr.splitlines()
-    errors = [ln for ln in lines if "Error" in ln or "error:" in ln]
+    # a rank that aborts in native code (gloo, torch) leaves "terminate called ... what(): ..."
+    markers = ("Error", "error:", "terminate called", "what():", "Abort", "gloo")
+    errors = [ln for ln in lines if any(m in ln for m in markers)]
     return "\n".join(errors[:20] + ["--- stderr tail:"] + lines[-30:])
 
 
