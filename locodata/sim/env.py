@@ -331,13 +331,9 @@ class LocoEnv(gym.Env):
                 or aux[A_HEIGHT] < self._min_height):
             self.success = False
             return True, "fall"
-        goal = self.terrain.goal_x
-        if goal is not None:
+        if self.terrain.goal_x is not None:
             feet = priv["foot_pos"]
-            radius = self.robot.foot_radius
-            # the cheap necessary condition first: every foot past the goal line
-            if (min(feet[0], feet[3], feet[6], feet[9]) > goal + radius
-                    and self.terrain.reached_goal(feet[0::3], feet[2::3], radius)):
+            if self.terrain.reached_goal(feet[0::3], feet[2::3], self.robot.foot_radius):
                 self.success = True
                 if self.terminate_on_success:
                     return True, "success"

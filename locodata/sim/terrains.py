@@ -115,8 +115,14 @@ class Terrain:
         """Every foot past ``goal_x`` and on the top level (stairs, slopes)."""
         if self.goal_x is None:
             return False
+        # a plain-float test first: it ends almost every call (numpy on 4 floats costs ~25 µs
+        # per control step, more than the stair expert)
+        line = self.goal_x + foot_radius
+        for x in foot_x:
+            if not x > line:  # (NaN too)
+                return False
         on_top = foot_z > self.top_height + 0.5 * foot_radius - 0.02
-        return bool(np.all(foot_x > self.goal_x + foot_radius) and np.all(on_top))
+        return bool(np.all(on_top))
 
     # ------------------------------------------------------------------------- geometry
     def add_to(self, spec) -> None:

@@ -14,6 +14,8 @@ Example:
 
 from __future__ import annotations
 
+import math
+
 from locodata.sim.kernels import ground_height_at, njit
 
 LEVEL_TOLERANCE = 0.005  # m: ground closer than this to the foothold's height counts as level
@@ -36,7 +38,7 @@ def nearest_level_x(code, tparams, hf, x: float, y: float, back: float, front: f
                     search: float = 0.2) -> float:
     """The x nearest to ``x`` (1 cm grid, within ``search``) where :func:`is_level` holds.
 
-    Ties go forward. Returns ``x`` itself when no level point is in range.
+    Ties go forward. Returns NaN when no level point is in range (a ramp).
     """
     steps = int(search / GRID + 0.5)
     for k in range(steps + 1):
@@ -46,7 +48,7 @@ def nearest_level_x(code, tparams, hf, x: float, y: float, back: float, front: f
             xc = x + sign * GRID * k
             if is_level(code, tparams, hf, xc, y, back, front):
                 return xc
-    return x
+    return math.nan
 
 
 @njit

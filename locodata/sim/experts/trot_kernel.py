@@ -11,12 +11,7 @@ import math
 
 import numpy as np
 
-from locodata.sim.experts.footing_kernel import (
-    is_level,
-    level_band,
-    nearest_level_x,
-    window_ground,
-)
+from locodata.sim.experts.footing_kernel import level_band, nearest_level_x, window_ground
 from locodata.sim.experts.leg_ik_kernel import foot_to_joints
 from locodata.sim.kernels import (
     O_ANG_VEL,
@@ -329,7 +324,7 @@ def trot_step(p, hip, lateral, nominal_xy, kp, q_default, code, tparams, hf,
             if legs[leg, L_BAND_LO] >= NO_BAND:
                 xs = nearest_level_x(code, tparams, hf, tx, ty, p[P_MARGIN_BACK],
                                      p[P_MARGIN_FRONT])
-                if is_level(code, tparams, hf, xs, ty, p[P_MARGIN_BACK], p[P_MARGIN_FRONT]):
+                if not math.isnan(xs):
                     lo, hi = level_band(code, tparams, hf, xs, ty, p[P_MARGIN_BACK],
                                         p[P_MARGIN_FRONT])
                 else:  # no level ground in reach (a ramp): the Raibert foothold stays free
