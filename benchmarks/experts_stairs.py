@@ -120,7 +120,8 @@ def _config_key(expert: str, params: dict[str, Any], seconds: float, noise: floa
             config["describe" if name == expert else f"describe_{name}"] = described
         if expert == "auto":
             config["envelope"] = [trot_stairs.MIN_LEG_LENGTH, trot_stairs.MAX_STEP_PER_LEG,
-                                  trot_stairs.MAX_STAIR_SLOPE, trot_stairs.MIN_TREAD]
+                                  trot_stairs.MAX_STAIR_SLOPE, trot_stairs.MIN_TREAD,
+                                  trot_stairs.SHORT_LEG_LENGTH, trot_stairs.MAX_STEP_PER_SHORT_LEG]
     if command != 0.2:
         config["command"] = command
     blob = json.dumps(config, sort_keys=True)

@@ -29,8 +29,9 @@ def mixed(tmp_path_factory):
 
 def test_default_noise_is_each_terrains_expert_default(mixed):
     ds, rows, eps = rows_and_episodes(mixed)
+    # Go1 on 13 cm stairs: the trot's stairs mode, whose default σ is the crawl's
     assert [(r["terrain"], r["expert"]) for r in rows] == [("flat", "trot"),
-                                                           ("stairs:0.13", "stairs")]
+                                                           ("stairs:0.13", "trot")]
     sigmas = [json.loads(r["perturbation"])["action_noise_std"] for r in rows]
     assert sigmas == [0.2, 0.05]
     measured = [float(np.std(e["action_applied"] - e["action"])) for e in eps]
@@ -135,20 +136,21 @@ def test_a_run_stored_before_auto_chose_per_robot_does_not_resume_onto_another_e
     runs = {}
     for robot in ("b2", "go1"):
         out = tmp_path / robot
-        args = dict(robots=robot, terrains="stairs:0.13", episodes=2, seconds=0.5, seed=1)
+        args = dict(robots=robot, terrains="stairs:0.17", episodes=2, seconds=0.5, seed=1)
         with monkeypatch.context() as patch:
             patch.setattr(CollectConfig, "fingerprint", old_fingerprint)
             with pytest.raises(KeyboardInterrupt):
                 collect(out, **args, progress=stop_after_one)
         assert "experts" not in locodata.open(out).manifest.extra["collect"]
         runs[robot] = (out, args)
-    out, args = runs["b2"]  # auto now runs the trot for B2 on 13 cm stairs
+    out, args = runs["b2"]  # auto now runs the trot for B2 on 17 cm stairs
     with pytest.raises(locodata.LocoDataError, match=r"experts.*trot's stairs mode"):
         collect(out, **args, resume=True)
     out, args = runs["go1"]  # Go1 keeps the crawl: the old run resumes
     summary = collect(out, **args, resume=True)
     assert summary.skipped == 1 and summary.episodes == 1
     assert locodata.open(out).episodes["expert"].to_pylist() == ["stairs", "stairs"]
-    fresh = make_config("b2,go1", "stairs:0.13", episodes=1, seconds=1.0)
-    assert fresh.fingerprint()["experts"] == {"b2": {"stairs:0.13": "trot"},
-                                              "go1": {"stairs:0.13": "stairs"}}
+    fresh = make_config("b2,go1", "stairs:0.13,stairs:0.17", episodes=1, seconds=1.0)
+    assert fresh.fingerprint()["experts"] == {
+        "b2": {"stairs:0.13": "trot", "stairs:0.17": "trot"},
+        "go1": {"stairs:0.13": "trot", "stairs:0.17": "stairs"}}

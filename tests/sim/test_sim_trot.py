@@ -64,7 +64,7 @@ def test_auto_picks_trot_off_stairs_and_refuses_missing_stair_expert(monkeypatch
     monkeypatch.delitem(EXPERTS, "stairs", raising=False)
     assert AUTO_EXPERTS["stairs"] == "stairs"
     with pytest.raises(ExpertError, match="needs the built-in 'stairs' expert"):
-        make_expert("auto", go1, "stairs:0.13")
+        make_expert("auto", go1, "stairs:0.17")
     with pytest.raises(ExpertError, match="unknown expert 'nope'"):
         make_expert("nope", go1, "flat")
     assert "trot" in available_experts()

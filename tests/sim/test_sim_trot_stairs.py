@@ -133,7 +133,13 @@ def test_auto_picks_the_trot_inside_its_envelope_and_the_crawl_outside():
     # a step above a third of the leg, a stair steeper than 30°, or a small robot: the crawl
     assert make_expert("auto", robots.get("aliengo"), "stairs:0.21").name == "stairs"
     assert make_expert("auto", robots.get("b2"), "stairs:0.21").name == "stairs"
-    assert make_expert("auto", robots.get("go1"), "stairs:0.13").name == "stairs"
+    assert make_expert("auto", robots.get("go1"), "stairs:0.17").name == "stairs"
+    assert make_expert("auto", robots.get("a1"), "stairs:0.13").name == "stairs"
+    assert make_expert("auto", robots.get("lite3"), "stairs:0.09").name == "stairs"
+    # Go1's shorter legs get the lower bound, 0.30 of the leg: 13 cm in, 14.5 cm out
+    assert make_expert("auto", robots.get("go1"), "stairs:0.13").name == "trot"
+    assert make_expert("auto", robots.get("go1"), "stairs:0.145").name == "stairs"
+    assert make_expert("auto", robots.get("aliengo"), "stairs:0.145").name == "trot"
     assert trot_climbs(robots.get("stoch3"), make_terrain("stairs:0.17"))
     assert not trot_climbs(robots.get("stoch3"), make_terrain("slope:20"))
     assert not trot_climbs(robots.get("b2"), make_terrain("stairs:0.08:tread=0.15"))

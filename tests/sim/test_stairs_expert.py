@@ -40,7 +40,7 @@ def _run(robot: str, terrain: str, seed: int, seconds: float, steps: int | None 
 
 def test_auto_picks_the_stairs_expert_on_stairs_only():
     robot = robots.get("go1")
-    assert make_expert("auto", robot, "stairs:0.13").name == "stairs"
+    assert make_expert("auto", robot, "stairs:0.17").name == "stairs"
     assert make_expert("auto", robot, "flat").name == "trot"
     assert make_expert("stairs", robot, "flat").name == "stairs"
 

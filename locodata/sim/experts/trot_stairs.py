@@ -89,10 +89,14 @@ class StairGait:
 
 
 #: The measured envelope of the stairs mode (docs/experts.md): the robots and stairs on which
-#: ``auto`` picks the trot over the crawl. Every cell inside it climbed 20/20 in the benchmark.
-MIN_LEG_LENGTH = 0.5  # m: smaller robots (Go1, A1, Lite3) keep the crawl
+#: ``auto`` picks the trot over the crawl. Every cell inside it climbed ≥ 19/20 in the benchmark.
+MIN_LEG_LENGTH = 0.44  # m: smaller robots (A1 and Lite3, 0.40–0.41 m) keep the crawl
 MIN_TREAD = 0.30  # m: only 0.30 m treads were measured
 MAX_STEP_PER_LEG = 0.33  # riser height / leg length
+#: Legs shorter than this (Go1) get the lower bound below: Go1 climbed 13 cm (0.30 L) 20/20,
+#: 14.5 cm (0.33 L) 15/20 and 17 cm 1/20.
+SHORT_LEG_LENGTH = 0.5  # m
+MAX_STEP_PER_SHORT_LEG = 0.30  # riser height / leg length
 MAX_STAIR_SLOPE = 0.58  # riser / tread, about 30°
 #: DART noise the stairs mode collects with by default: the crawl's, so that a stair terrain
 #: has one default whichever expert ``auto`` picks per robot (σ 0.1 was measured too).
@@ -111,6 +115,8 @@ def trot_climbs(robot: RobotSpec, terrain: Terrain) -> bool:
         >>> trot_climbs(robots.get("b2"), make_terrain("stairs:0.17"))
         True
         >>> trot_climbs(robots.get("go1"), make_terrain("stairs:0.13"))
+        True
+        >>> trot_climbs(robots.get("go1"), make_terrain("stairs:0.17"))
         False
     """
     if terrain.kind != "stairs":
@@ -118,5 +124,6 @@ def trot_climbs(robot: RobotSpec, terrain: Terrain) -> bool:
     height = float(terrain.spec.params["step_height"])
     tread = float(terrain.spec.params["tread"])
     leg = float(robot.leg_length)
-    return (leg >= MIN_LEG_LENGTH and tread >= MIN_TREAD - 1e-9
-            and height <= MAX_STEP_PER_LEG * leg and height <= MAX_STAIR_SLOPE * tread)
+    step_per_leg = MAX_STEP_PER_LEG if leg >= SHORT_LEG_LENGTH else MAX_STEP_PER_SHORT_LEG
+    return (leg >= MIN_LEG_LENGTH - 1e-9 and tread >= MIN_TREAD - 1e-9
+            and height <= step_per_leg * leg + 1e-9 and height <= MAX_STAIR_SLOPE * tread)
