@@ -9,7 +9,7 @@ Success = all four feet on the top landing (all 8 steps climbed, or the slope's 
 with no fall within ``--seconds``. Every finished episode is appended to a JSONL file, so a
 long run can be stopped and continued with the same command (``--resume`` is the default;
 ``--fresh`` starts over). The baseline measured in the same run is the flat-ground trot
-(``trot`` with its stairs mode off) on the same stair cells (fewer seeds,
+(``trot`` with its stairs mode off) on the same cells, stairs and slopes (fewer seeds,
 ``--baseline-seeds``), and raw ``mj_step`` on the same model for the cost. The final line is
 a JSON object.
 
@@ -199,7 +199,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         tasks += [(r, t, args.seed0 + i, args.baseline, args.seconds, base_params, args.noise,
                    base_key,
                    args.command)
-                  for r, t in cells if t.startswith("stairs") for i in range(args.baseline_seeds)]
+                  for r, t in cells for i in range(args.baseline_seeds)]
     args.jsonl.parent.mkdir(parents=True, exist_ok=True)
     if args.fresh and args.jsonl.exists():
         args.jsonl.unlink()
@@ -249,7 +249,7 @@ def summarize(args, cells, done, key, base_key) -> dict[str, Any]:
                 "expert": ",".join(sorted({r.get("expert_used", r["expert"]) for r in recs})),
                 "mean_vx": round(sum(r["mean_vx"] for r in ok) / len(ok), 4) if ok else None,
                 "mean_time": round(sum(r["sim_time"] for r in ok) / len(ok), 1) if ok else None}
-        if args.baseline and terrain.startswith("stairs"):
+        if args.baseline:
             base = [done[(base_key, robot, terrain, s)]
                     for s in range(args.seed0, args.seed0 + args.baseline_seeds)
                     if (base_key, robot, terrain, s) in done]

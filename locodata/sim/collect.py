@@ -71,6 +71,9 @@ def _done_tasks(out: Path, config: CollectConfig) -> int:
     if "experts" not in stored:
         # runs stored before ``auto`` chose per robot: their experts followed the terrain alone
         stored = {**stored, "experts": _terrain_only_experts(stored, config)}
+    if "expert_modes" not in stored:
+        # runs stored before modes were recorded: the trot ran its stairs mode on stairs only
+        stored = {**stored, "expert_modes": _stairs_only_modes(stored["experts"])}
     # runs stored before per-expert noise defaults have no noise_by_terrain: their one
     # explicit noise applied to every task, so matching "noise" matches it
     diff = [k for k in wanted if stored.get(k) != wanted[k]
@@ -83,12 +86,21 @@ def _done_tasks(out: Path, config: CollectConfig) -> int:
             hint = (" (the expert of some robot and terrain differs: `auto` on stairs now runs the"
                     " trot's stairs mode for larger robots; use a new --out, or --expert stairs"
                     " to keep the crawl)")
+        elif "expert_modes" in diff:
+            hint = (" (the mode of some cell's expert differs: the trot now runs its stairs mode"
+                    " on ramps of 10° or more too; use a new --out)")
         raise ResumeMismatchError(
             f"{out}: --resume with different parameters ({', '.join(diff)}) than the stored"
             f" run{hint}", diff
         )
     tasks = [json.loads(e).get("task", -1) for e in ds.episodes["extra"].to_pylist()]
     return max(tasks, default=-1) + 1
+
+
+def _stairs_only_modes(experts: dict[str, dict[str, str]]) -> dict[str, dict[str, str]]:
+    return {robot: {terrain: "stairs" if name == "trot" and terrain.startswith("stairs") else ""
+                    for terrain, name in cells.items()}
+            for robot, cells in experts.items()}
 
 
 def _terrain_only_experts(stored: dict, config: CollectConfig) -> dict[str, dict[str, str]]:

@@ -57,8 +57,9 @@ class CollectConfig:
     successful_only: bool = False
     command_vx: tuple[float, float] = (1.0, 1.0)
     terrain_noise: tuple[float, ...] = ()
-    #: the concrete expert of each (robot id, terrain): ``auto`` picks per terrain and robot
-    resolved_experts: tuple[tuple[str, str, str], ...] = ()
+    #: the concrete expert of each (robot id, terrain, expert name, expert mode): ``auto``
+    #: picks per terrain and robot, and an expert may pick a mode per terrain
+    resolved_experts: tuple[tuple[str, str, str, str], ...] = ()
 
     def noise_for(self, terrain: str) -> float:
         """The DART noise std of the episodes on ``terrain`` (one of ``terrains``)."""
@@ -83,13 +84,21 @@ class CollectConfig:
             "successful_only": self.successful_only,
             "command_vx": list(self.command_vx),
             "experts": self.experts_by_cell(),
+            "expert_modes": self.expert_modes_by_cell(),
         }
 
     def experts_by_cell(self) -> dict[str, dict[str, str]]:
         """``{robot id: {terrain: expert name}}`` of the experts that run each cell."""
         out: dict[str, dict[str, str]] = {}
-        for robot, terrain, name in self.resolved_experts:
+        for robot, terrain, name, _ in self.resolved_experts:
             out.setdefault(robot, {})[terrain] = name
+        return out
+
+    def expert_modes_by_cell(self) -> dict[str, dict[str, str]]:
+        """``{robot id: {terrain: mode}}``: the mode each cell's expert runs ("" for none)."""
+        out: dict[str, dict[str, str]] = {}
+        for robot, terrain, _, mode in self.resolved_experts:
+            out.setdefault(robot, {})[terrain] = mode
         return out
 
 
@@ -193,7 +202,7 @@ def make_config(
             check_feasible(terrain, robot)
             agent = make_expert(expert, robot, terrain)
             defaults[name].add(float(agent.default_noise))
-            resolved.append((robot.id, name, agent.name))
+            resolved.append((robot.id, name, agent.name, str(getattr(agent, "mode", ""))))
     for name, values in defaults.items():
         if noise is None and len(values) > 1:
             raise CollectError(f"expert '{expert}' on terrain '{name}' declares different default"

@@ -151,6 +151,39 @@ def test_a_run_stored_before_auto_chose_per_robot_does_not_resume_onto_another_e
     assert summary.skipped == 1 and summary.episodes == 1
     assert locodata.open(out).episodes["expert"].to_pylist() == ["stairs", "stairs"]
     fresh = make_config("b2,go1", "stairs:0.13,stairs:0.17", episodes=1, seconds=1.0)
+    assert fresh.fingerprint()["expert_modes"] == {
+        "b2": {"stairs:0.13": "stairs", "stairs:0.17": "stairs"},
+        "go1": {"stairs:0.13": "stairs", "stairs:0.17": ""}}
     assert fresh.fingerprint()["experts"] == {
         "b2": {"stairs:0.13": "trot", "stairs:0.17": "trot"},
         "go1": {"stairs:0.13": "trot", "stairs:0.17": "stairs"}}
+
+
+def test_a_ramp_run_stored_before_modes_were_recorded_does_not_resume_in_another_mode(
+        tmp_path, monkeypatch):
+    """Old manifests have no ``expert_modes``: their trot ran the stairs mode on stairs only."""
+    new_fingerprint = CollectConfig.fingerprint
+
+    def old_fingerprint(self):
+        params = new_fingerprint(self)
+        del params["expert_modes"]
+        return params
+
+    def stop_after_one(summary, result):
+        raise KeyboardInterrupt
+
+    runs = {}
+    for terrain in ("slope:15", "slope:5"):
+        out = tmp_path / terrain.replace(":", "_")
+        args = dict(robots="b2", terrains=terrain, episodes=2, seconds=0.5, seed=1)
+        with monkeypatch.context() as patch:
+            patch.setattr(CollectConfig, "fingerprint", old_fingerprint)
+            with pytest.raises(KeyboardInterrupt):
+                collect(out, **args, progress=stop_after_one)
+        runs[terrain] = (out, args)
+    out, args = runs["slope:15"]  # the trot now runs its stairs mode on this ramp
+    with pytest.raises(locodata.LocoDataError, match=r"expert_modes.*ramps of 10° or more"):
+        collect(out, **args, resume=True)
+    out, args = runs["slope:5"]  # a gentle ramp keeps the flat trot: the old run resumes
+    summary = collect(out, **args, resume=True)
+    assert summary.skipped == 1 and summary.episodes == 1

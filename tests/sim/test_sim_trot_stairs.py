@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -22,8 +23,10 @@ from locodata.sim.experts.trot_stairs import STAIRS_COMMAND_RANGE, StairGait, tr
 from locodata.sim.terrains import make_terrain
 
 
-def climb(robot_id, height, seed, **options):
-    env = LocoEnv(robot_id, f"stairs:{height}", command=(0.3, 0, 0), episode_seconds=20)
+def climb(robot_id, height, seed, command=0.3, **options):
+    """One episode up ``stairs:<height>`` (or the terrain ``height`` names); (env, speed)."""
+    terrain = height if isinstance(height, str) else f"stairs:{height}"
+    env = LocoEnv(robot_id, terrain, command=(command, 0, 0), episode_seconds=20)
     expert = make_expert("trot", env.robot, env.terrain, **options)
     obs, info = env.reset(seed=seed)
     expert.reset(env.robot, env.terrain, seed=seed)
@@ -59,12 +62,20 @@ def test_level_footholds_keep_off_nosings_and_risers():
         assert rise == pytest.approx(0.17, abs=0.02)
 
 
-def test_stairs_mode_is_on_for_stairs_only_and_reported():
+def test_stairs_mode_is_on_for_stairs_and_steep_ramps_and_reported():
     go1 = robots.get("go1")
     assert TrotExpert(go1, "stairs:0.1").stairs_mode
     assert not TrotExpert(go1, "flat").stairs_mode
-    assert not TrotExpert(go1, "slope:20").stairs_mode
+    assert not TrotExpert(go1, "slope:5").stairs_mode
+    assert not TrotExpert(go1, "rough-slope:9").stairs_mode
     assert not TrotExpert(go1, "stairs:0.1", stairs=False).stairs_mode
+    for ramp in ("slope:10", "slope:20", "rough-slope:25"):
+        on_ramp = TrotExpert(go1, ramp)
+        assert on_ramp.stairs_mode and on_ramp.mode == "stairs"
+        # the trot's DART default stays on ramps (0.05 is the stair terrains' shared default)
+        assert on_ramp.default_noise == 0.2 and on_ramp.command_range == STAIRS_COMMAND_RANGE
+    assert TrotExpert(go1, "stairs:0.1").default_noise == 0.05
+    assert TrotExpert(go1, "flat").mode == "" and TrotExpert(go1, "flat").command_range is None
     described = TrotExpert(go1, "stairs:0.1", stair_gait={"clearance": 0.05}).describe()
     assert described["stairs"] and described["stair_gait"]["clearance"] == 0.05
     assert "yaw_kp" not in described and "period_scale" not in described  # replaced there
@@ -91,6 +102,13 @@ def test_trot_climbs_13cm_stairs_at_walking_speed(robot_id):
 def test_without_stairs_mode_the_trot_falls_on_the_same_stairs():
     env, _ = climb("aliengo", 0.13, seed=1, stairs=False)
     assert not env.success and env.termination == "fall"
+
+
+def test_on_a_15_degree_ramp_the_stairs_mode_climbs_where_the_flat_trot_falls():
+    env, speed = climb("stoch3", "slope:15", seed=0, command=0.5)
+    assert env.termination == "success" and speed > 0.3
+    env, _ = climb("stoch3", "slope:15", seed=0, command=0.5, stairs=False)
+    assert env.termination == "fall"
 
 
 def actions_of(expert, env, seed, steps):
@@ -122,7 +140,7 @@ def test_flat_trot_actions_match_the_kernel_before_the_stairs_mode():
              "b2_slope25": ("b2", "slope:25", (0.6, 0.0, 0.0))}
     for key, (robot, terrain, command) in cases.items():
         env = LocoEnv(robot, terrain, command=command, episode_seconds=2.0)
-        expert = make_expert("trot", env.robot, env.terrain)
+        expert = make_expert("trot", env.robot, env.terrain, stairs=False)
         assert not expert.stairs_mode
         np.testing.assert_allclose(actions_of(expert, env, 2, 40), ref[key], atol=1e-6)
 
@@ -155,6 +173,18 @@ def test_collect_records_the_stair_command_the_trot_follows(tmp_path):
     assert ds.episodes["command"].to_pylist() == [[hi, 0.0, 0.0]]
     flat = make_expert("auto", robots.get("b2"), "flat")
     assert flat.followed_command(1.0) == 1.0 and flat.command_range is None
+
+
+def test_collect_on_a_steep_ramp_runs_the_stairs_mode_with_the_trots_noise(tmp_path):
+    collect(tmp_path / "ramp", "b2", "slope:15,slope:5", episodes=1, seconds=0.5,
+            command_vx=1.0)
+    ds = locodata.open(tmp_path / "ramp")
+    rows = ds.episodes.to_pylist()
+    assert [r["terrain"] for r in rows] == ["slope:15", "slope:5"]
+    assert [r["command"][0] for r in rows] == [STAIRS_COMMAND_RANGE[1], 1.0]
+    assert [json.loads(r["perturbation"])["action_noise_std"] for r in rows] == [0.2, 0.2]
+    stored = ds.manifest.extra["collect"]
+    assert stored["expert_modes"] == {"b2": {"slope:15": "stairs", "slope:5": ""}}
 
 
 def test_without_level_ground_the_foothold_is_left_free():

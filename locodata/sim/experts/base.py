@@ -44,12 +44,15 @@ class Expert(ABC):
     override :meth:`describe` to record their parameters in the dataset's provenance.
     ``command_range`` (m/s), where set, is the forward speed range the expert follows:
     ``locodata collect`` clamps each episode's commanded speed into it, so the command
-    recorded with the data is the one that was followed.
+    recorded with the data is the one that was followed. ``mode``, where set, names a variant
+    of the expert chosen by the terrain (the trot's ``"stairs"`` mode); ``locodata collect``
+    stores it per robot and terrain, so a resumed run never switches variant halfway.
     """
 
     name: str = "expert"
     default_noise: float = DEFAULT_DART_NOISE
     command_range: tuple[float, float] | None = None
+    mode: str = ""
 
     def followed_command(self, vx: float) -> float:
         """The forward command this expert follows when ``vx`` is asked for."""

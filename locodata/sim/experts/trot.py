@@ -53,6 +53,7 @@ from locodata.sim.experts.trot_stairs import (
     STAIRS_COMMAND_RANGE,
     STAIRS_DEFAULT_NOISE,
     StairGait,
+    stairs_mode_default,
 )
 from locodata.sim.model import CONTROL_DT
 from locodata.sim.terrains import Terrain, make_terrain
@@ -82,7 +83,8 @@ class TrotExpert(Expert):
         balance: weight shares of the stance feet from equal (0) to balancing the CoM (1).
         speed_ki: integral gain (1/s) on the speed error, added to the command the gait uses
             (bounded to 30 % of the command + 0.05 m/s).
-        stairs: stairs mode; None: on exactly when the terrain is ``stairs``. In stairs mode
+        stairs: stairs mode; None: on stairs and on ramps of 10° or more
+            (:func:`~locodata.sim.experts.trot_stairs.stairs_mode_default`). In stairs mode
             ``stair_gait`` replaces ``period_scale``, ``swing_height`` (its ``clearance``),
             ``heading_gain``, ``yaw_kp``, ``yaw_kd``, ``anchor_follow`` and the 0.3 s height
             filter.
@@ -135,7 +137,8 @@ class TrotExpert(Expert):
         kin = LegKinematics(robot)
         leg = robot.leg_length
         stairs = o["stairs"]
-        self.stairs_mode = bool(self.terrain.kind == "stairs" if stairs is None else stairs)
+        self.stairs_mode = bool(stairs_mode_default(self.terrain) if stairs is None else stairs)
+        self.mode = "stairs" if self.stairs_mode else ""
         scale = self.stair_gait.period_scale if self.stairs_mode else o["period_scale"]
         self.period = scale * math.sqrt(leg / 0.44)
         mass = float(robot.mass)
@@ -169,7 +172,10 @@ class TrotExpert(Expert):
         p[K.P_HEIGHT_FILTER] = 0.3
         p[K.P_BALANCE] = o["balance"]
         p[K.P_SPEED_KI] = o["speed_ki"]
-        self.default_noise = STAIRS_DEFAULT_NOISE if self.stairs_mode else type(self).default_noise
+        # a stair terrain keeps one default σ whichever expert `auto` picks per robot (the
+        # crawl's); on ramps the stairs mode keeps the trot's (it climbs 10-20° at σ 0.2)
+        on_stairs = self.stairs_mode and self.terrain.kind == "stairs"
+        self.default_noise = STAIRS_DEFAULT_NOISE if on_stairs else type(self).default_noise
         self.command_range = STAIRS_COMMAND_RANGE if self.stairs_mode else None
         if self.stairs_mode:
             self._set_stairs(p, robot)

@@ -101,9 +101,32 @@ MAX_STAIR_SLOPE = 0.58  # riser / tread, about 30°
 #: DART noise the stairs mode collects with by default: the crawl's, so that a stair terrain
 #: has one default whichever expert ``auto`` picks per robot (σ 0.1 was measured too).
 STAIRS_DEFAULT_NOISE = 0.05
+#: Ramps (``slope``, ``rough-slope``) at least this steep also get the stairs mode by default:
+#: from 10° to 20° it climbed 58–64 of 64 where the flat trot managed 8–60 (σ 0.2, docs/experts.md).
+SLOPE_MODE_MIN_DEGREES = 10.0
 #: Forward speeds (m/s) the stairs mode follows (≥ 58 of 60 climbs at 13 and 17 cm from 0.1 to
 #: 0.7 m/s; 44/60 at 0.05 m/s); ``locodata collect`` clamps stair commands into it.
 STAIRS_COMMAND_RANGE = (0.1, 0.5)
+
+
+def stairs_mode_default(terrain: Terrain) -> bool:
+    """Whether the trot runs its stairs mode here unless told (``stairs=None``).
+
+    On stairs, and on ramps of :data:`SLOPE_MODE_MIN_DEGREES` or more, where no level band
+    exists and the footholds stay free but the held heading, held stance anchors and averaged
+    pitch apply.
+
+    Example:
+        >>> from locodata.sim.terrains import make_terrain
+        >>> [stairs_mode_default(make_terrain(t)) for t in ("flat", "slope:5", "slope:15",
+        ...                                                   "rough-slope:25", "stairs:0.13")]
+        [False, False, True, True, True]
+    """
+    if terrain.kind == "stairs":
+        return True
+    if terrain.kind in ("slope", "rough-slope"):
+        return float(terrain.spec.params["degrees"]) >= SLOPE_MODE_MIN_DEGREES - 1e-9
+    return False
 
 
 def trot_climbs(robot: RobotSpec, terrain: Terrain) -> bool:
