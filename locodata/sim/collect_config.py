@@ -43,7 +43,7 @@ class CollectConfig:
     """Everything that determines a collection run's data (stored in the manifest).
 
     ``noise`` is what was asked for (``None``: each expert's ``default_noise``);
-    ``terrain_noise`` the DART sigma actually used on each of ``terrains`` (same order).
+    ``cell_noise`` the DART sigma each (robot id, terrain) cell uses then (its expert's).
     """
 
     robots: tuple[RobotSpec, ...]
@@ -56,18 +56,36 @@ class CollectConfig:
     pushes: bool = False
     successful_only: bool = False
     command_vx: tuple[float, float] = (1.0, 1.0)
-    terrain_noise: tuple[float, ...] = ()
+    cell_noise: tuple[tuple[str, str, float], ...] = ()
     #: the concrete expert of each (robot id, terrain, expert name, expert mode): ``auto``
     #: picks per terrain and robot, and an expert may pick a mode per terrain
     resolved_experts: tuple[tuple[str, str, str, str], ...] = ()
 
-    def noise_for(self, terrain: str) -> float:
-        """The DART noise std of the episodes on ``terrain`` (one of ``terrains``)."""
+    def noise_for(self, terrain: str, robot_id: str | None = None) -> float:
+        """The DART noise std of ``robot_id``'s episodes on ``terrain``.
+
+        Without a robot: the terrain's σ, which its robots must share (experts may differ per
+        robot on one terrain: ``auto`` runs the crawl and the trot side by side on stairs).
+        """
         if self.noise is not None:
             return self.noise
-        if not self.terrain_noise:
-            return DEFAULT_NOISE
-        return self.terrain_noise[self.terrains.index(terrain)]
+        by_robot = {r: sigma for r, t, sigma in self.cell_noise if t == terrain}
+        if robot_id is not None:
+            return by_robot.get(robot_id, DEFAULT_NOISE)
+        values = set(by_robot.values())
+        if len(values) > 1:
+            raise CollectError(f"terrain '{terrain}' has a different default noise per robot"
+                               f" ({by_robot}): ask for one robot's")
+        return values.pop() if values else DEFAULT_NOISE
+
+    def noise_by_terrain(self) -> dict[str, float | dict[str, float]]:
+        """Each terrain's σ, or ``{robot id: σ}`` where its robots' experts differ."""
+        out: dict[str, float | dict[str, float]] = {}
+        for terrain in self.terrains:
+            per_robot = {r.id: self.noise_for(terrain, r.id) for r in self.robots}
+            values = set(per_robot.values())
+            out[terrain] = values.pop() if len(values) == 1 else per_robot
+        return out
 
     def fingerprint(self) -> dict[str, Any]:
         """The JSON-serialisable parameters a resumed run must match."""
@@ -79,7 +97,7 @@ class CollectConfig:
             "expert": self.expert,
             "seed": self.seed,
             "noise": self.noise,
-            "noise_by_terrain": {t: self.noise_for(t) for t in self.terrains},
+            "noise_by_terrain": self.noise_by_terrain(),
             "pushes": self.pushes,
             "successful_only": self.successful_only,
             "command_vx": list(self.command_vx),
@@ -165,8 +183,9 @@ def make_config(
 ) -> CollectConfig:
     """Validate the arguments (robots, terrains, feasibility, experts, models) up front.
 
-    ``noise=None`` resolves per terrain to the ``default_noise`` of the expert that runs there
-    (``auto``: the one it picks for the terrain); a number applies to every task.
+    ``noise=None`` resolves per robot and terrain to the ``default_noise`` of the expert that
+    runs there (``auto``: the one it picks for that robot and terrain); a number applies to
+    every task.
 
     Raises:
         LocoDataError: one line naming what is wrong; nothing has been written.
@@ -193,7 +212,7 @@ def make_config(
     if noise is not None and not noise >= 0:
         raise CollectError(f"noise must be >= 0, got {noise}")
     names = [str(t) for t in dict.fromkeys(str(t) for t in terrain_specs)]
-    defaults: dict[str, set[float]] = {name: set() for name in names}
+    cell_noise: list[tuple[str, str, float]] = []
     resolved = []
     for robot in specs:
         build_model(robot, "flat")
@@ -201,19 +220,15 @@ def make_config(
             terrain = make_terrain(name)
             check_feasible(terrain, robot)
             agent = make_expert(expert, robot, terrain)
-            defaults[name].add(float(agent.default_noise))
+            sigma = float(noise) if noise is not None else float(agent.default_noise)
+            cell_noise.append((robot.id, name, sigma))
             resolved.append((robot.id, name, agent.name, str(getattr(agent, "mode", ""))))
-    for name, values in defaults.items():
-        if noise is None and len(values) > 1:
-            raise CollectError(f"expert '{expert}' on terrain '{name}' declares different default"
-                               f" noise for different robots ({sorted(values)}): pass --noise")
     return CollectConfig(
         robots=tuple(specs), terrains=tuple(names), episodes=int(episodes),
         seconds=float(seconds), expert=expert, seed=int(seed),
         noise=None if noise is None else float(noise),
         pushes=bool(pushes), successful_only=bool(successful_only),
         command_vx=_parse_command(command_vx),
-        terrain_noise=tuple(float(noise) if noise is not None else defaults[name].pop()
-                            for name in names),
+        cell_noise=tuple(cell_noise),
         resolved_experts=tuple(resolved),
     )

@@ -61,8 +61,8 @@ class EpisodeRunner:
             cfg = self.config
             robot = cfg.robots[task.robot]
             env = LocoEnv(robot, task.terrain, command=(cfg.command_vx[0], 0.0, 0.0),
-                          episode_seconds=cfg.seconds, action_noise=cfg.noise_for(task.terrain),
-                          pushes=cfg.pushes)
+                          episode_seconds=cfg.seconds,
+                          action_noise=cfg.noise_for(task.terrain, robot.id), pushes=cfg.pushes)
             expert = make_expert(cfg.expert, robot, env.terrain)
             self._cache[key] = (env, expert)
         return self._cache[key]

@@ -41,6 +41,23 @@ def test_default_noise_is_each_terrains_expert_default(mixed):
     assert stored["noise_by_terrain"] == {"flat": 0.2, "stairs:0.13": 0.05}
 
 
+def test_robots_on_one_terrain_keep_their_own_experts_default_noise(tmp_path):
+    """`auto` on 17 cm stairs: the crawl for Go1 (σ 0.02), the trot's stairs mode for B2 (0.05)."""
+    config = make_config("go1,b2", "stairs:0.17", episodes=1, seconds=0.5)
+    assert config.noise_by_terrain() == {"stairs:0.17": {"go1": 0.02, "b2": 0.05}}
+    with pytest.raises(locodata.LocoDataError, match="different default noise per robot"):
+        config.noise_for("stairs:0.17")
+    out = tmp_path / "mixed-robots"
+    collect(out, "go1,b2", "stairs:0.17", episodes=1, seconds=0.5)
+    ds, rows, eps = rows_and_episodes(out)
+    assert [(r["robot_id"], r["expert"]) for r in rows] == [("go1", "stairs"), ("b2", "trot")]
+    assert [json.loads(r["perturbation"])["action_noise_std"] for r in rows] == [0.02, 0.05]
+    assert ds.manifest.extra["collect"]["noise_by_terrain"] == {
+        "stairs:0.17": {"go1": 0.02, "b2": 0.05}}
+    summary = collect(out, "go1,b2", "stairs:0.17", episodes=1, seconds=0.5, resume=True)
+    assert summary.skipped == 2 and summary.episodes == 0
+
+
 def test_explicit_noise_applies_to_every_task(tmp_path):
     out = tmp_path / "explicit"
     assert main(["collect", "--robots", "go1", "--terrains", "flat,stairs:0.13",
@@ -57,14 +74,15 @@ def test_config_resolves_forced_and_policy_experts(tmp_path):
     import torch
 
     assert make_config("go1", "stairs:0.13", episodes=1, seconds=1.0,
-                       expert="stairs").terrain_noise == (0.05,)
+                       expert="stairs").noise_by_terrain() == {"stairs:0.13": 0.02}
     assert make_config("go1", "flat,slope:10", episodes=1, seconds=1.0,
-                       expert="stairs").terrain_noise == (0.05, 0.05)
+                       expert="stairs").noise_by_terrain() == {"flat": 0.02, "slope:10": 0.02}
     path = tmp_path / "zero.pt"
     torch.jit.script(torch.nn.Linear(48, 12)).save(str(path))
     config = make_config("go1", "stairs:0.13", episodes=1, seconds=1.0,
                          expert=f"torchscript:{path}")
-    assert config.terrain_noise == (0.2,) and config.noise_for("stairs:0.13") == 0.2
+    assert config.noise_by_terrain() == {"stairs:0.13": 0.2}
+    assert config.noise_for("stairs:0.13") == config.noise_for("stairs:0.13", "go1") == 0.2
     with pytest.raises(locodata.LocoDataError, match="noise must be >= 0"):
         make_config("go1", "flat", episodes=1, seconds=1.0, noise=-0.1)
 

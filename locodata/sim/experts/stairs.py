@@ -165,8 +165,8 @@ class StairsExpert(Expert):
     """
 
     name = "stairs"
-    # success over 4 robots x 13/17 cm stairs: sigma 0.05 13/16, 0.1 4/16, 0.2 0/4
-    default_noise = 0.05
+    # Go1 on 17 cm stairs, 20 seeds: sigma 0 19/20, 0.02 15/20, 0.05 6/20 (docs/experts.md)
+    default_noise = 0.02
 
     def __init__(self, robot: RobotSpec, terrain: Terrain | str | None = None,
                  **params: Any) -> None:

@@ -98,8 +98,9 @@ MAX_STEP_PER_LEG = 0.33  # riser height / leg length
 SHORT_LEG_LENGTH = 0.5  # m
 MAX_STEP_PER_SHORT_LEG = 0.30  # riser height / leg length
 MAX_STAIR_SLOPE = 0.58  # riser / tread, about 30°
-#: DART noise the stairs mode collects with by default: the crawl's, so that a stair terrain
-#: has one default whichever expert ``auto`` picks per robot (σ 0.1 was measured too).
+#: DART noise the stairs mode collects with by default on stairs. Inside the envelope σ 0.1
+#: still climbs 95–100 % for the larger robots, but Go1 on 13 cm at 0.5 m/s drops from 18/20
+#: (σ 0.05) to 14/20 (σ 0.1).
 STAIRS_DEFAULT_NOISE = 0.05
 #: Ramps (``slope``, ``rough-slope``) at least this steep also get the stairs mode by default:
 #: from 10° to 20° it climbed 58–64 of 64 where the flat trot managed 8–60 (σ 0.2, docs/experts.md).
