@@ -23,7 +23,7 @@ from typing import Any
 from locodata.errors import LocoDataError, SelectionError
 from locodata.io import sha256_file
 from locodata.settings import SettingSpec, resolve_setting
-from locodata.sim.report import command_text
+from locodata.sim.report import command_text, noise_text
 from locodata.sim.stage_keys import check_stage, data_fingerprint, stage_key, write_stage
 
 SettingLike = str | SettingSpec | dict
@@ -53,7 +53,9 @@ class Scale:
     layout: str = "groq57_applied"
     stair_heights: tuple[float, ...] = (0.13, 0.17)
     noise: float = 0.2
-    stair_noise: float | None = None  # None: ``noise``; the crawl may not tolerate 0.2
+    # None: each stair cell's expert default (the crawl 0.02, the trot's stairs mode 0.05);
+    # neither tolerates the flat pool's 0.2 on every robot
+    stair_noise: float | None = None
     flat_command_vx: float | str = 1.0  # or "LO:HI", drawn per episode
     # the stair crawl ignores the command (≈0.05 m/s) and the trot's stairs mode follows it
     # (0.1–0.5 m/s, `auto` picks per robot); a slow stair command lets the student tell stair
@@ -75,18 +77,15 @@ SCALES: dict[str, Scale] = {
                   stair_episodes=4,
                   stair_seconds=90.0, train_steps=100, train_batch=64, warmup=10,
                   model={"emb_dim": 32, "gru_hidden": 32, "mlp_hidden": 128}, window=50,
-                  stair_heights=(0.13,), stair_noise=0.05,
+                  stair_heights=(0.13,),
                   eval_robots="go1,stoch3,aliengo,b1,a1",
                   eval_terrains="flat,slope:25,stairs:0.13", eval_batch=4),
     "small": Scale("small", flat_episodes=8, flat_seconds=60.0, flat_command_vx="0.8:1.2",
                    stair_episodes=4,
                    stair_seconds=90.0, train_steps=150, train_batch=64, warmup=15,
-                   model={"emb_dim": 32, "gru_hidden": 32, "mlp_hidden": 128}, window=50,
-                   stair_noise=0.05),
-    # the built-in crawl falls at DART σ ≥ 0.1 (Go1, 13 cm: 1/8 succeed at 0.1, 0/4 at 0.2)
+                   model={"emb_dim": 32, "gru_hidden": 32, "mlp_hidden": 128}, window=50),
     "paper": Scale("paper", flat_episodes=100, flat_seconds=60.0, stair_episodes=50,
                    stair_seconds=120.0, train_steps=2000, train_batch=400, warmup=50,
-                   stair_noise=0.05,
                    eval_terrains="stairs:0.13,stairs:0.17,stairs:0.21,stairs:0.25,stairs:0.29,"
                                  "slope:25,slope:30,slope:40,rough-slope:25,rough-slope:30,"
                                  "rough-slope:40,flat",
@@ -161,7 +160,7 @@ def collect_pools(root: Path, cells: dict[str, list[str]], scale: Scale, *, work
     from locodata.sim.collect import ResumeMismatchError, collect
 
     pools = []
-    stair_noise = scale.noise if scale.stair_noise is None else scale.stair_noise
+    stair_noise = scale.stair_noise
     jobs = [("flat", cells["flat"], "flat", scale.flat_episodes, scale.flat_seconds, scale.noise,
              scale.flat_command_vx),
             ("stairs", cells["stair"], ",".join(f"stairs:{h:g}" for h in scale.stair_heights),
@@ -173,7 +172,7 @@ def collect_pools(root: Path, cells: dict[str, list[str]], scale: Scale, *, work
         resume = (path / "locodata.json").exists()
         reporter.stage(f"collect {name}", f"{','.join(robots)} on {terrains}, {episodes}"
                        f" episode(s) each, ≤{seconds:g} s, command {command_text(vx)} m/s,"
-                       f" DART noise σ={noise:g}"
+                       f" DART noise {noise_text(noise)}"
                        + (" (resuming)" if resume else ""),
                        total=len(robots) * len(terrains.split(",")) * episodes)
         try:

@@ -49,6 +49,11 @@ def setting_table(setting: str, results: Any) -> tuple[list[str], int, int]:
     return rows, agree, compared
 
 
+def noise_text(noise: float | None) -> str:
+    """``σ=0.2``, or what ``None`` means to ``collect``: each expert's own default."""
+    return "σ per expert (its default)" if noise is None else f"σ={noise:g}"
+
+
 def command_text(vx: float | str) -> str:
     """A forward command as printed in reports: ``1`` for a constant, ``"0.8:1.2"`` for a range."""
     return vx if isinstance(vx, str) else f"{vx:g}"
@@ -84,7 +89,7 @@ def comparison_markdown(outcomes: list[Any], shared: Any, scale: Any,
         f" ({', '.join(f'{h:g}' for h in scale.stair_heights)} m) of ≤{scale.stair_seconds:g} s"
         f" (`auto`: the trot's stairs mode or the crawl per robot, recorded command"
         f" {command_text(scale.stair_command_vx)} m/s, DART noise"
-        f" σ={scale.noise if scale.stair_noise is None else scale.stair_noise:g})."
+        f" {noise_text(scale.stair_noise)})."
         f" Training: {scale.train_steps} epochs of ≤"
         f"{scale.train_batch} episodes, warm-up {scale.warmup}, window {scale.window},"
         f" model {scale.model or 'paper defaults'}, layout `{scale.layout}`."

@@ -82,6 +82,11 @@ def test_report_prints_a_command_range():
     ranged = scale_named("small", stair_command_vx="0.05:0.15")
     assert "recorded command 0.05:0.15 m/s" in comparison_markdown([outcome], StageTimes(),
                                                                   ranged, {})
+    # the stair pools collect at each stair expert's own default noise (crawl 0.02, trot 0.05)
+    assert all(scale.stair_noise is None for scale in SCALES.values())
+    assert "DART noise σ per expert (its default))" in text
+    fixed = scale_named("small", stair_noise=0.05)
+    assert "DART noise σ=0.05)." in comparison_markdown([outcome], StageTimes(), fixed, {})
     constant = scale_named("small", flat_command_vx=0.9, command_from_data=False)
     text = comparison_markdown([outcome], StageTimes(), constant, {})
     assert "(trot, command 0.9 m/s," in text and ", forward command 1 m/s." in text
