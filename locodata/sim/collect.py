@@ -86,6 +86,9 @@ def _done_tasks(out: Path, config: CollectConfig) -> int:
             hint = (" (the expert of some robot and terrain differs: `auto` on stairs now runs the"
                     " trot's stairs mode for larger robots; use a new --out, or --expert stairs"
                     " to keep the crawl)")
+        elif "noise_by_terrain" in diff:
+            hint = (" (an expert's default noise differs from the stored run's: the stair crawl's"
+                    " is now 0.02; use a new --out)")
         elif "expert_modes" in diff:
             hint = (" (the mode of some cell's expert differs: the trot now runs its stairs mode"
                     " on ramps of 10° or more too; use a new --out)")

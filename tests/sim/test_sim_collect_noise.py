@@ -205,3 +205,26 @@ def test_a_ramp_run_stored_before_modes_were_recorded_does_not_resume_in_another
     out, args = runs["slope:5"]  # a gentle ramp keeps the flat trot: the old run resumes
     summary = collect(out, **args, resume=True)
     assert summary.skipped == 1 and summary.episodes == 1
+
+
+def test_a_crawl_run_stored_with_the_old_default_noise_is_refused_with_a_hint(tmp_path,
+                                                                          monkeypatch):
+    """Before the crawl's default σ became 0.02 a default-noise stair run stored 0.05."""
+    new_fingerprint = CollectConfig.fingerprint
+
+    def old_fingerprint(self):
+        params = new_fingerprint(self)
+        params["noise_by_terrain"] = {t: 0.05 for t in self.terrains}
+        return params
+
+    def stop_after_one(summary, result):
+        raise KeyboardInterrupt
+
+    out = tmp_path / "crawl"
+    args = dict(robots="go1", terrains="stairs:0.17", episodes=2, seconds=0.5, seed=1)
+    with monkeypatch.context() as patch:
+        patch.setattr(CollectConfig, "fingerprint", old_fingerprint)
+        with pytest.raises(KeyboardInterrupt):
+            collect(out, **args, progress=stop_after_one)
+    with pytest.raises(locodata.LocoDataError, match=r"noise_by_terrain.*crawl's is now 0.02"):
+        collect(out, **args, resume=True)
