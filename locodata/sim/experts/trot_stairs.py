@@ -93,8 +93,8 @@ class StairGait:
 MIN_LEG_LENGTH = 0.44  # m: smaller robots (A1 and Lite3, 0.40–0.41 m) keep the crawl
 MIN_TREAD = 0.30  # m: only 0.30 m treads were measured
 MAX_STEP_PER_LEG = 0.33  # riser height / leg length
-#: Legs shorter than this (Go1) get the lower bound below: Go1 climbed 13 cm (0.30 L) 20/20,
-#: 14.5 cm (0.33 L) 15/20 and 17 cm 1/20.
+#: Legs shorter than this (Go1) get the lower bound below: Go1 climbed 13 cm (0.30 L) 20/20
+#: (19/20 at DART σ 0.05), 14.5 cm (0.33 L) 15/20 at σ 0.05 and 17 cm 1/20.
 SHORT_LEG_LENGTH = 0.5  # m
 MAX_STEP_PER_SHORT_LEG = 0.30  # riser height / leg length
 MAX_STAIR_SLOPE = 0.58  # riser / tread, about 30°
