@@ -74,6 +74,9 @@ def _done_tasks(out: Path, config: CollectConfig) -> int:
     if "expert_modes" not in stored:
         # runs stored before modes were recorded: the trot ran its stairs mode on stairs only
         stored = {**stored, "expert_modes": _stairs_only_modes(stored["experts"])}
+    if "commands" not in stored:
+        # runs stored before commands were recorded per cell: only the stairs mode clamped
+        stored = {**stored, "commands": _stairs_mode_commands(stored)}
     # runs stored before per-expert noise defaults have no noise_by_terrain: their one
     # explicit noise applied to every task, so matching "noise" matches it
     diff = [k for k in wanted if stored.get(k) != wanted[k]
@@ -92,12 +95,29 @@ def _done_tasks(out: Path, config: CollectConfig) -> int:
         elif "expert_modes" in diff:
             hint = (" (the mode of some cell's expert differs: the trot now runs its stairs mode"
                     " on ramps of 10° or more too; use a new --out)")
+        elif "commands" in diff:
+            hint = (" (the command some cell's expert is given differs: the stair crawl now gets"
+                    " and records 0.05 m/s, the speed it walks at; use a new --out)")
         raise ResumeMismatchError(
             f"{out}: --resume with different parameters ({', '.join(diff)}) than the stored"
             f" run{hint}", diff
         )
     tasks = [json.loads(e).get("task", -1) for e in ds.episodes["extra"].to_pylist()]
     return max(tasks, default=-1) + 1
+
+
+def _stairs_mode_commands(stored: dict) -> dict[str, dict[str, list[float]]]:
+    from locodata.sim.experts.trot_stairs import STAIRS_COMMAND_RANGE
+
+    lo, hi = STAIRS_COMMAND_RANGE
+    asked = [float(v) for v in stored.get("command_vx", [1.0, 1.0])]
+    out: dict[str, dict[str, list[float]]] = {}
+    for robot, cells in stored["expert_modes"].items():
+        for terrain, mode in cells.items():
+            clamp = mode == "stairs" and stored["experts"][robot][terrain] == "trot"
+            out.setdefault(robot, {})[terrain] = [min(max(v, lo), hi) if clamp else v
+                                                  for v in asked]
+    return out
 
 
 def _stairs_only_modes(experts: dict[str, dict[str, str]]) -> dict[str, dict[str, str]]:
@@ -159,12 +179,14 @@ def collect(
         noise: DART noise std on the applied action (the clean label is stored as
             ``action``, the applied one as ``action_applied``) for every task; 0 disables it.
             ``None``: the ``default_noise`` of the expert each task runs (``auto`` resolves
-            per terrain: trot 0.2, stairs 0.05; policy files 0.2). The sigma used is in each
-            episode's ``perturbation["action_noise_std"]``.
+            per robot and terrain: trot 0.2, its stairs mode on stairs 0.05, the stair crawl
+            0.02; policy files 0.2). The sigma used is in each episode's
+            ``perturbation["action_noise_std"]``.
         pushes: random trunk pushes (recorded in each episode's ``perturbation``).
         successful_only: write only successful episodes (failures are counted, not stored).
         command_vx: forward command, one speed or ``LO:HI`` drawn per episode; an expert with a
-            ``command_range`` (the trot on stairs: 0.1–0.5 m/s) gets and records it clamped.
+            ``command_range`` (the trot's stairs mode: 0.1–0.5 m/s; the crawl: 0.05 m/s) gets
+            and records it clamped.
         progress: called after every finished episode with (summary so far, result).
         backend: ``local`` (``workers`` processes on this machine) or ``ray`` (Ray tasks on a
             cluster, see :mod:`locodata.sim.collect_ray`); the data does not depend on it.

@@ -60,6 +60,9 @@ class CollectConfig:
     #: the concrete expert of each (robot id, terrain, expert name, expert mode): ``auto``
     #: picks per terrain and robot, and an expert may pick a mode per terrain
     resolved_experts: tuple[tuple[str, str, str, str], ...] = ()
+    #: the forward commands each (robot id, terrain) cell is given and records: ``command_vx``
+    #: clamped into its expert's ``command_range``
+    cell_commands: tuple[tuple[str, str, float, float], ...] = ()
 
     def noise_for(self, terrain: str, robot_id: str | None = None) -> float:
         """The DART noise std of ``robot_id``'s episodes on ``terrain``.
@@ -103,6 +106,7 @@ class CollectConfig:
             "command_vx": list(self.command_vx),
             "experts": self.experts_by_cell(),
             "expert_modes": self.expert_modes_by_cell(),
+            "commands": self.commands_by_cell(),
         }
 
     def experts_by_cell(self) -> dict[str, dict[str, str]]:
@@ -110,6 +114,13 @@ class CollectConfig:
         out: dict[str, dict[str, str]] = {}
         for robot, terrain, name, _ in self.resolved_experts:
             out.setdefault(robot, {})[terrain] = name
+        return out
+
+    def commands_by_cell(self) -> dict[str, dict[str, list[float]]]:
+        """``{robot id: {terrain: [lo, hi]}}``: the forward commands each cell records."""
+        out: dict[str, dict[str, list[float]]] = {}
+        for robot, terrain, lo, hi in self.cell_commands:
+            out.setdefault(robot, {})[terrain] = [lo, hi]
         return out
 
     def expert_modes_by_cell(self) -> dict[str, dict[str, str]]:
@@ -213,6 +224,8 @@ def make_config(
         raise CollectError(f"noise must be >= 0, got {noise}")
     names = [str(t) for t in dict.fromkeys(str(t) for t in terrain_specs)]
     cell_noise: list[tuple[str, str, float]] = []
+    cell_commands: list[tuple[str, str, float, float]] = []
+    command_range = _parse_command(command_vx)
     resolved = []
     for robot in specs:
         build_model(robot, "flat")
@@ -222,13 +235,16 @@ def make_config(
             agent = make_expert(expert, robot, terrain)
             sigma = float(noise) if noise is not None else float(agent.default_noise)
             cell_noise.append((robot.id, name, sigma))
+            cell_commands.append((robot.id, name, *(agent.followed_command(v)
+                                                    for v in command_range)))
             resolved.append((robot.id, name, agent.name, str(getattr(agent, "mode", ""))))
     return CollectConfig(
         robots=tuple(specs), terrains=tuple(names), episodes=int(episodes),
         seconds=float(seconds), expert=expert, seed=int(seed),
         noise=None if noise is None else float(noise),
         pushes=bool(pushes), successful_only=bool(successful_only),
-        command_vx=_parse_command(command_vx),
+        command_vx=command_range,
         cell_noise=tuple(cell_noise),
+        cell_commands=tuple(cell_commands),
         resolved_experts=tuple(resolved),
     )

@@ -228,3 +228,39 @@ def test_a_crawl_run_stored_with_the_old_default_noise_is_refused_with_a_hint(tm
             collect(out, **args, progress=stop_after_one)
     with pytest.raises(locodata.LocoDataError, match=r"noise_by_terrain.*crawl's is now 0.02"):
         collect(out, **args, resume=True)
+
+
+def test_the_crawl_records_the_speed_it_walks_at_and_old_crawl_runs_do_not_resume(
+        tmp_path, monkeypatch):
+    """The crawl ignores the command: collect gives (and records) its 0.05 m/s, not 1 m/s."""
+    config = make_config("go1,b2", "stairs:0.17", episodes=1, seconds=0.5, command_vx=1.0)
+    assert config.fingerprint()["commands"] == {"go1": {"stairs:0.17": [0.05, 0.05]},
+                                                "b2": {"stairs:0.17": [0.5, 0.5]}}
+    new_fingerprint = CollectConfig.fingerprint
+
+    def old_fingerprint(self):
+        params = new_fingerprint(self)
+        del params["commands"]
+        return params
+
+    def stop_after_one(summary, result):
+        raise KeyboardInterrupt
+
+    runs = {}
+    for robot in ("go1", "b2"):
+        out = tmp_path / robot
+        args = dict(robots=robot, terrains="stairs:0.17", episodes=2, seconds=0.5, seed=1)
+        with monkeypatch.context() as patch:
+            patch.setattr(CollectConfig, "fingerprint", old_fingerprint)
+            with pytest.raises(KeyboardInterrupt):
+                collect(out, **args, progress=stop_after_one)
+        runs[robot] = (out, args)
+    out, args = runs["go1"]
+    ds = locodata.open(out)
+    assert np.allclose(ds.episodes["command"].to_pylist(), [[0.05, 0.0, 0.0]])
+    assert np.allclose(ds.episode(0)["command"][:, 0], 0.05)  # what the observations held
+    # stored without per-cell commands: its crawl episodes recorded the 1 m/s asked for
+    with pytest.raises(locodata.LocoDataError, match=r"commands.*crawl now gets"):
+        collect(out, **args, resume=True)
+    out, args = runs["b2"]  # the trot's stairs mode clamped before too: the old run resumes
+    assert collect(out, **args, resume=True).skipped == 1

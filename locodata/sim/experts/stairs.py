@@ -167,6 +167,9 @@ class StairsExpert(Expert):
     name = "stairs"
     # Go1 on 17 cm stairs, 20 seeds: sigma 0 19/20, 0.02 15/20, 0.05 6/20 (docs/experts.md)
     default_noise = 0.02
+    #: the crawl walks at 0.03-0.06 m/s whatever it is asked (0.035-0.056 m/s on 13 and 17 cm
+    #: stairs for the four training robots): collect and eval give it, and record, 0.05 m/s
+    command_range = (0.05, 0.05)
 
     def __init__(self, robot: RobotSpec, terrain: Terrain | str | None = None,
                  **params: Any) -> None:
