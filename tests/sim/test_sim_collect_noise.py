@@ -1,4 +1,5 @@
-"""`locodata collect` DART noise: each expert's default per terrain, explicit override, resume."""
+"""`locodata collect` DART noise and resume: each expert's default per robot and terrain, explicit
+override, and the stored fingerprints of older releases."""
 
 from __future__ import annotations
 
@@ -18,6 +19,31 @@ MIXED = dict(robots="go1", terrains="flat,stairs:0.13", episodes=1, seconds=0.5)
 def rows_and_episodes(path):
     ds = locodata.open(path)
     return ds, ds.episodes.to_pylist(), [ds.episode(i) for i in range(ds.num_episodes)]
+
+
+def stored_as_before(out, monkeypatch, stored, **args):
+    """Collect the first of two episodes into ``out`` as an older release would have.
+
+    ``stored(params)`` turns today's fingerprint into the one that release stored; the run is
+    interrupted after one episode, so a resume has one task left.
+    """
+    today = CollectConfig.fingerprint
+
+    def old_fingerprint(self):
+        return stored(today(self))
+
+    def stop_after_one(summary, result):
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as patch:
+        patch.setattr(CollectConfig, "fingerprint", old_fingerprint)
+        with pytest.raises(KeyboardInterrupt):
+            collect(out, **args, progress=stop_after_one)
+
+
+def without(*keys):
+    """A fingerprint rewrite that drops ``keys`` (fields older releases did not store)."""
+    return lambda params: {k: v for k, v in params.items() if k not in keys}
 
 
 @pytest.fixture(scope="module")
@@ -112,23 +138,9 @@ def test_resume_resolves_the_same_way_and_matches_an_uninterrupted_run(mixed, tm
 def test_a_run_stored_before_noise_defaults_resumes_with_its_explicit_noise(tmp_path,
                                                                             monkeypatch):
     """Old manifests store one numeric noise and no noise_by_terrain."""
-    new_fingerprint = CollectConfig.fingerprint
-
-    def old_fingerprint(self):
-        params = new_fingerprint(self)
-        del params["noise_by_terrain"]
-        return params
-
     out = tmp_path / "old"
     args = dict(robots="go1", terrains="flat", episodes=2, seconds=0.5, seed=1)
-
-    def stop_after_one(summary, result):
-        raise KeyboardInterrupt
-
-    with monkeypatch.context() as patch:
-        patch.setattr(CollectConfig, "fingerprint", old_fingerprint)
-        with pytest.raises(KeyboardInterrupt):
-            collect(out, **args, noise=0.2, progress=stop_after_one)
+    stored_as_before(out, monkeypatch, without("noise_by_terrain"), **args, noise=0.2)
     assert "noise_by_terrain" not in locodata.open(out).manifest.extra["collect"]
     with pytest.raises(locodata.LocoDataError, match=r"stored run used --noise 0.2"):
         collect(out, **args, resume=True)
@@ -141,24 +153,11 @@ def test_a_run_stored_before_noise_defaults_resumes_with_its_explicit_noise(tmp_
 def test_a_run_stored_before_auto_chose_per_robot_does_not_resume_onto_another_expert(
         tmp_path, monkeypatch):
     """Old manifests have no ``experts``: their ``auto`` ran the crawl on every stair cell."""
-    new_fingerprint = CollectConfig.fingerprint
-
-    def old_fingerprint(self):
-        params = new_fingerprint(self)
-        del params["experts"]
-        return params
-
-    def stop_after_one(summary, result):
-        raise KeyboardInterrupt
-
     runs = {}
     for robot in ("b2", "go1"):
         out = tmp_path / robot
         args = dict(robots=robot, terrains="stairs:0.17", episodes=2, seconds=0.5, seed=1)
-        with monkeypatch.context() as patch:
-            patch.setattr(CollectConfig, "fingerprint", old_fingerprint)
-            with pytest.raises(KeyboardInterrupt):
-                collect(out, **args, progress=stop_after_one)
+        stored_as_before(out, monkeypatch, without("experts"), **args)
         assert "experts" not in locodata.open(out).manifest.extra["collect"]
         runs[robot] = (out, args)
     out, args = runs["b2"]  # auto now runs the trot for B2 on 17 cm stairs
@@ -180,24 +179,11 @@ def test_a_run_stored_before_auto_chose_per_robot_does_not_resume_onto_another_e
 def test_a_ramp_run_stored_before_modes_were_recorded_does_not_resume_in_another_mode(
         tmp_path, monkeypatch):
     """Old manifests have no ``expert_modes``: their trot ran the stairs mode on stairs only."""
-    new_fingerprint = CollectConfig.fingerprint
-
-    def old_fingerprint(self):
-        params = new_fingerprint(self)
-        del params["expert_modes"]
-        return params
-
-    def stop_after_one(summary, result):
-        raise KeyboardInterrupt
-
     runs = {}
     for terrain in ("slope:15", "slope:5"):
         out = tmp_path / terrain.replace(":", "_")
         args = dict(robots="b2", terrains=terrain, episodes=2, seconds=0.5, seed=1)
-        with monkeypatch.context() as patch:
-            patch.setattr(CollectConfig, "fingerprint", old_fingerprint)
-            with pytest.raises(KeyboardInterrupt):
-                collect(out, **args, progress=stop_after_one)
+        stored_as_before(out, monkeypatch, without("expert_modes"), **args)
         runs[terrain] = (out, args)
     out, args = runs["slope:15"]  # the trot now runs its stairs mode on this ramp
     with pytest.raises(locodata.LocoDataError, match=r"expert_modes.*ramps of 10° or more"):
@@ -210,22 +196,11 @@ def test_a_ramp_run_stored_before_modes_were_recorded_does_not_resume_in_another
 def test_a_crawl_run_stored_with_the_old_default_noise_is_refused_with_a_hint(tmp_path,
                                                                           monkeypatch):
     """Before the crawl's default σ became 0.02 a default-noise stair run stored 0.05."""
-    new_fingerprint = CollectConfig.fingerprint
-
-    def old_fingerprint(self):
-        params = new_fingerprint(self)
-        params["noise_by_terrain"] = {t: 0.05 for t in self.terrains}
-        return params
-
-    def stop_after_one(summary, result):
-        raise KeyboardInterrupt
-
     out = tmp_path / "crawl"
     args = dict(robots="go1", terrains="stairs:0.17", episodes=2, seconds=0.5, seed=1)
-    with monkeypatch.context() as patch:
-        patch.setattr(CollectConfig, "fingerprint", old_fingerprint)
-        with pytest.raises(KeyboardInterrupt):
-            collect(out, **args, progress=stop_after_one)
+    stored_as_before(out, monkeypatch,
+                     lambda params: {**params, "noise_by_terrain": {"stairs:0.17": 0.05}},
+                     **args)
     with pytest.raises(locodata.LocoDataError, match=r"noise_by_terrain.*crawl's is now 0.02"):
         collect(out, **args, resume=True)
 
@@ -236,24 +211,11 @@ def test_the_crawl_records_the_speed_it_walks_at_and_old_crawl_runs_do_not_resum
     config = make_config("go1,b2", "stairs:0.17", episodes=1, seconds=0.5, command_vx=1.0)
     assert config.fingerprint()["commands"] == {"go1": {"stairs:0.17": [0.05, 0.05]},
                                                 "b2": {"stairs:0.17": [0.5, 0.5]}}
-    new_fingerprint = CollectConfig.fingerprint
-
-    def old_fingerprint(self):
-        params = new_fingerprint(self)
-        del params["commands"]
-        return params
-
-    def stop_after_one(summary, result):
-        raise KeyboardInterrupt
-
     runs = {}
     for robot in ("go1", "b2"):
         out = tmp_path / robot
         args = dict(robots=robot, terrains="stairs:0.17", episodes=2, seconds=0.5, seed=1)
-        with monkeypatch.context() as patch:
-            patch.setattr(CollectConfig, "fingerprint", old_fingerprint)
-            with pytest.raises(KeyboardInterrupt):
-                collect(out, **args, progress=stop_after_one)
+        stored_as_before(out, monkeypatch, without("commands"), **args)
         runs[robot] = (out, args)
     out, args = runs["go1"]
     ds = locodata.open(out)
