@@ -62,82 +62,25 @@ def _done_tasks(out: Path, config: CollectConfig) -> int:
     import json
 
     from locodata.reader import open_dataset
+    from locodata.sim.collect_resume import mismatch_hint, stored_as_today
 
     ds = open_dataset(out)
     stored = (ds.manifest.extra or {}).get("collect")
     if stored is None:
         raise CollectError(f"{out}: not a dataset written by locodata collect; cannot resume")
     wanted = config.fingerprint()
-    if "experts" not in stored:
-        # runs stored before ``auto`` chose per robot: their experts followed the terrain alone
-        stored = {**stored, "experts": _terrain_only_experts(stored, config)}
-    if "expert_modes" not in stored:
-        # runs stored before modes were recorded: the trot ran its stairs mode on stairs only
-        stored = {**stored, "expert_modes": _stairs_only_modes(stored["experts"])}
-    if "commands" not in stored:
-        # runs stored before commands were recorded per cell: only the stairs mode clamped
-        stored = {**stored, "commands": _stairs_mode_commands(stored)}
+    stored = stored_as_today(stored, config)
     # runs stored before per-expert noise defaults have no noise_by_terrain: their one
     # explicit noise applied to every task, so matching "noise" matches it
     diff = [k for k in wanted if stored.get(k) != wanted[k]
             and not (k == "noise_by_terrain" and k not in stored)]
     if diff:
-        hint = ""
-        if "noise" in diff and stored.get("noise") is not None:
-            hint = f" (the stored run used --noise {stored['noise']:g})"
-        elif "experts" in diff:
-            hint = (" (the expert of some robot and terrain differs: `auto` on stairs now runs the"
-                    " trot's stairs mode for larger robots; use a new --out, or --expert stairs"
-                    " to keep the crawl)")
-        elif "noise_by_terrain" in diff:
-            hint = (" (an expert's default noise differs from the stored run's: the stair crawl's"
-                    " is now 0.02; use a new --out)")
-        elif "expert_modes" in diff:
-            hint = (" (the mode of some cell's expert differs: the trot now runs its stairs mode"
-                    " on ramps of 10° or more too; use a new --out)")
-        elif "commands" in diff:
-            hint = (" (the command some cell's expert is given differs: the stair crawl now gets"
-                    " and records 0.05 m/s, the speed it walks at; use a new --out)")
         raise ResumeMismatchError(
             f"{out}: --resume with different parameters ({', '.join(diff)}) than the stored"
-            f" run{hint}", diff
+            f" run{mismatch_hint(diff, stored)}", diff
         )
     tasks = [json.loads(e).get("task", -1) for e in ds.episodes["extra"].to_pylist()]
     return max(tasks, default=-1) + 1
-
-
-def _stairs_mode_commands(stored: dict) -> dict[str, dict[str, list[float]]]:
-    from locodata.sim.experts.trot_stairs import STAIRS_COMMAND_RANGE
-
-    lo, hi = STAIRS_COMMAND_RANGE
-    asked = [float(v) for v in stored.get("command_vx", [1.0, 1.0])]
-    out: dict[str, dict[str, list[float]]] = {}
-    for robot, cells in stored["expert_modes"].items():
-        for terrain, mode in cells.items():
-            clamp = mode == "stairs" and stored["experts"][robot][terrain] == "trot"
-            out.setdefault(robot, {})[terrain] = [min(max(v, lo), hi) if clamp else v
-                                                  for v in asked]
-    return out
-
-
-def _stairs_only_modes(experts: dict[str, dict[str, str]]) -> dict[str, dict[str, str]]:
-    return {robot: {terrain: "stairs" if name == "trot" and terrain.startswith("stairs") else ""
-                    for terrain, name in cells.items()}
-            for robot, cells in experts.items()}
-
-
-def _terrain_only_experts(stored: dict, config: CollectConfig) -> dict[str, dict[str, str]]:
-    from locodata.sim.experts import ExpertError, resolve_expert_name
-
-    out: dict[str, dict[str, str]] = {}
-    for robot in stored.get("robots", []):
-        for terrain in stored.get("terrains", []):
-            try:
-                name = resolve_expert_name(str(stored.get("expert", config.expert)), terrain)
-            except ExpertError:
-                name = "?"
-            out.setdefault(robot, {})[terrain] = name
-    return out
 
 
 # -------------------------------------------------------------------------------- collect

@@ -1,0 +1,87 @@
+"""Resuming a collection stored by an older release: its fingerprint as this release writes it.
+
+Each release added fields to the fingerprint of ``locodata collect`` (what the run's data
+depends on, stored in the manifest's ``extra.collect``). A field missing from a stored run is
+filled with what that release did, so a resume compares like with like: it goes on when
+nothing changed for the run's cells, and refuses with a hint when something did.
+
+Example:
+    >>> stored = {"expert": "auto", "robots": ["b2"], "terrains": ["slope:15"],
+    ...           "command_vx": [1.0, 1.0]}
+    >>> stored_as_today(stored, None)["expert_modes"]
+    {'b2': {'slope:15': ''}}
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+#: Why a resume that differs in a field is refused, when the reason is a change of release.
+HINTS = {
+    "experts": "the expert of some robot and terrain differs: `auto` on stairs now runs the"
+               " trot's stairs mode for larger robots; use a new --out, or --expert stairs"
+               " to keep the crawl",
+    "noise_by_terrain": "an expert's default noise differs from the stored run's: the stair"
+                        " crawl's is now 0.02; use a new --out",
+    "expert_modes": "the mode of some cell's expert differs: the trot now runs its stairs mode"
+                    " on ramps of 10° or more too; use a new --out",
+    "commands": "the command some cell's expert is given differs: the stair crawl now gets and"
+                " records 0.05 m/s, the speed it walks at; use a new --out",
+}
+
+
+def stored_as_today(stored: dict[str, Any], config: Any) -> dict[str, Any]:
+    """``stored`` with the fields older releases did not store filled as they behaved."""
+    out = dict(stored)
+    if "experts" not in out:  # before ``auto`` chose per robot: per terrain alone
+        out["experts"] = _terrain_only_experts(out, config)
+    if "expert_modes" not in out:  # before modes: the trot's stairs mode on stairs only
+        out["expert_modes"] = _stairs_only_modes(out["experts"])
+    if "commands" not in out:  # before per-cell commands: only the stairs mode clamped
+        out["commands"] = _stairs_mode_commands(out)
+    return out
+
+
+def mismatch_hint(diff: list[str], stored: dict[str, Any]) -> str:
+    """`` (why)`` for the first differing field with a known reason, else ``""``."""
+    if "noise" in diff and stored.get("noise") is not None:
+        return f" (the stored run used --noise {stored['noise']:g})"
+    for key in ("experts", "noise_by_terrain", "expert_modes", "commands"):
+        if key in diff:
+            return f" ({HINTS[key]})"
+    return ""
+
+
+def _terrain_only_experts(stored: dict[str, Any], config: Any) -> dict[str, dict[str, str]]:
+    from locodata.sim.experts import ExpertError, resolve_expert_name
+
+    expert = str(stored.get("expert", getattr(config, "expert", "auto")))
+    out: dict[str, dict[str, str]] = {}
+    for robot in stored.get("robots", []):
+        for terrain in stored.get("terrains", []):
+            try:
+                name = resolve_expert_name(expert, terrain)
+            except ExpertError:
+                name = "?"
+            out.setdefault(robot, {})[terrain] = name
+    return out
+
+
+def _stairs_only_modes(experts: dict[str, dict[str, str]]) -> dict[str, dict[str, str]]:
+    return {robot: {terrain: "stairs" if name == "trot" and terrain.startswith("stairs") else ""
+                    for terrain, name in cells.items()}
+            for robot, cells in experts.items()}
+
+
+def _stairs_mode_commands(stored: dict[str, Any]) -> dict[str, dict[str, list[float]]]:
+    from locodata.sim.experts.trot_stairs import STAIRS_COMMAND_RANGE
+
+    lo, hi = STAIRS_COMMAND_RANGE
+    asked = [float(v) for v in stored.get("command_vx", [1.0, 1.0])]
+    out: dict[str, dict[str, list[float]]] = {}
+    for robot, cells in stored["expert_modes"].items():
+        for terrain, mode in cells.items():
+            clamp = mode == "stairs" and stored["experts"][robot][terrain] == "trot"
+            out.setdefault(robot, {})[terrain] = [min(max(v, lo), hi) if clamp else v
+                                                  for v in asked]
+    return out
