@@ -197,13 +197,18 @@ class EvalResults:
         """One line per terrain: the command and time limit it was evaluated with."""
         parts = []
         for t in self.terrains:
-            cells = [c for c in self.cells if c.terrain == t]
-            vxs = sorted({round(float(c.command[0]), 3) for c in cells})
-            secs = sorted({round(c.seconds, 1) for c in cells})
-            sources = sorted({c.command_source for c in cells})
-            vx_text = ", ".join(f"{v:g}" for v in vxs)
-            sec_text = ", ".join(f"{s:g}" for s in secs)
-            parts.append(f"`{t}`: vx {vx_text} m/s ({'; '.join(sources)}), limit {sec_text} s")
+            by_vx: dict[float, list[Any]] = {}
+            for c in self.cells:
+                if c.terrain == t:
+                    by_vx.setdefault(round(float(c.command[0]), 3), []).append(c)
+            # one clause per commanded speed, so each speed stands next to its own time limits
+            # (cells of one terrain differ when experts clamp the command differently)
+            clauses = []
+            for vx, cells in sorted(by_vx.items()):
+                secs = ", ".join(f"{s:g}" for s in sorted({round(c.seconds, 1) for c in cells}))
+                sources = "; ".join(sorted({c.command_source for c in cells}))
+                clauses.append(f"vx {vx:g} m/s ({sources}), limit {secs} s")
+            parts.append(f"`{t}`: " + " and ".join(clauses))
         k = max((c.episodes for c in self.cells), default=0)
         thr = self.cells[0].pass_threshold if self.cells else 0.5
         return (f"Commands: {'; '.join(parts)}. {k} episode(s) per cell; ✓ = success rate ≥"

@@ -119,3 +119,19 @@ def test_a_speed_range_is_refused_with_a_clear_error():
 
     with pytest.raises(EvalError, match="command_vx must be a number"):
         evaluate("expert", robots="go1", terrains="flat", command_vx="0.8:1.2", seconds=0.2)
+
+
+def test_commands_note_keeps_each_speed_next_to_its_own_time_limit():
+    """Experts that clamp differently give one terrain two commands (the crawl and the trot)."""
+    from locodata.sim.eval_results import CellResult
+
+    cells = [CellResult(robot=robot, terrain="stairs:0.17", role="", label="", command=[vx, 0, 0],
+                        command_source=f"--command-vx, clamped to the {name} expert's range",
+                        seconds=limit)
+             for robot, name, vx, limit in (("go1", "stairs", 0.05, 120.0),
+                                            ("b2", "trot", 0.5, 19.6),
+                                            ("aliengo", "trot", 0.5, 18.2))]
+    note = EvalResults(config={}, cells=cells, episodes=[]).commands_note()
+    assert ("`stairs:0.17`: vx 0.05 m/s (--command-vx, clamped to the stairs expert's range),"
+            " limit 120 s and vx 0.5 m/s (--command-vx, clamped to the trot expert's range),"
+            " limit 18.2, 19.6 s.") in note
