@@ -10,7 +10,7 @@ Example:
 from __future__ import annotations
 
 import zlib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -39,11 +39,23 @@ class ResumeMismatchError(CollectError):
 
 
 @dataclass(frozen=True)
+class CellPlan:
+    """How one (robot, terrain) cell is collected: its expert and what that expert resolved."""
+
+    robot: str
+    terrain: str
+    expert: str  # the concrete expert: ``auto`` picks per terrain and robot
+    mode: str  # the expert's mode on this terrain ("" for none)
+    noise: float  # the DART sigma of its episodes
+    command: tuple[float, float]  # the forward commands it is given and records (lo, hi)
+
+
+@dataclass(frozen=True)
 class CollectConfig:
     """Everything that determines a collection run's data (stored in the manifest).
 
-    ``noise`` is what was asked for (``None``: each expert's ``default_noise``);
-    ``cell_noise`` the DART sigma each (robot id, terrain) cell uses then (its expert's).
+    ``noise`` is what was asked for (``None``: each expert's ``default_noise``); ``cells``
+    what each (robot, terrain) cell resolved to.
     """
 
     robots: tuple[RobotSpec, ...]
@@ -56,13 +68,7 @@ class CollectConfig:
     pushes: bool = False
     successful_only: bool = False
     command_vx: tuple[float, float] = (1.0, 1.0)
-    cell_noise: tuple[tuple[str, str, float], ...] = ()
-    #: the concrete expert of each (robot id, terrain, expert name, expert mode): ``auto``
-    #: picks per terrain and robot, and an expert may pick a mode per terrain
-    resolved_experts: tuple[tuple[str, str, str, str], ...] = ()
-    #: the forward commands each (robot id, terrain) cell is given and records: ``command_vx``
-    #: clamped into its expert's ``command_range``
-    cell_commands: tuple[tuple[str, str, float, float], ...] = ()
+    cells: tuple[CellPlan, ...] = ()
 
     def noise_for(self, terrain: str, robot_id: str | None = None) -> float:
         """The DART noise std of ``robot_id``'s episodes on ``terrain``.
@@ -72,7 +78,7 @@ class CollectConfig:
         """
         if self.noise is not None:
             return self.noise
-        by_robot = {r: sigma for r, t, sigma in self.cell_noise if t == terrain}
+        by_robot = {c.robot: c.noise for c in self.cells if c.terrain == terrain}
         if robot_id is not None:
             return by_robot.get(robot_id, DEFAULT_NOISE)
         values = set(by_robot.values())
@@ -104,30 +110,16 @@ class CollectConfig:
             "pushes": self.pushes,
             "successful_only": self.successful_only,
             "command_vx": list(self.command_vx),
-            "experts": self.experts_by_cell(),
-            "expert_modes": self.expert_modes_by_cell(),
-            "commands": self.commands_by_cell(),
+            "experts": self.by_cell(lambda c: c.expert),
+            "expert_modes": self.by_cell(lambda c: c.mode),
+            "commands": self.by_cell(lambda c: list(c.command)),
         }
 
-    def experts_by_cell(self) -> dict[str, dict[str, str]]:
-        """``{robot id: {terrain: expert name}}`` of the experts that run each cell."""
-        out: dict[str, dict[str, str]] = {}
-        for robot, terrain, name, _ in self.resolved_experts:
-            out.setdefault(robot, {})[terrain] = name
-        return out
-
-    def commands_by_cell(self) -> dict[str, dict[str, list[float]]]:
-        """``{robot id: {terrain: [lo, hi]}}``: the forward commands each cell records."""
-        out: dict[str, dict[str, list[float]]] = {}
-        for robot, terrain, lo, hi in self.cell_commands:
-            out.setdefault(robot, {})[terrain] = [lo, hi]
-        return out
-
-    def expert_modes_by_cell(self) -> dict[str, dict[str, str]]:
-        """``{robot id: {terrain: mode}}``: the mode each cell's expert runs ("" for none)."""
-        out: dict[str, dict[str, str]] = {}
-        for robot, terrain, _, mode in self.resolved_experts:
-            out.setdefault(robot, {})[terrain] = mode
+    def by_cell(self, value: Callable[[CellPlan], Any]) -> dict[str, dict[str, Any]]:
+        """``{robot id: {terrain: value(cell)}}`` over the run's cells."""
+        out: dict[str, dict[str, Any]] = {}
+        for cell in self.cells:
+            out.setdefault(cell.robot, {})[cell.terrain] = value(cell)
         return out
 
 
@@ -223,28 +215,25 @@ def make_config(
     if noise is not None and not noise >= 0:
         raise CollectError(f"noise must be >= 0, got {noise}")
     names = [str(t) for t in dict.fromkeys(str(t) for t in terrain_specs)]
-    cell_noise: list[tuple[str, str, float]] = []
-    cell_commands: list[tuple[str, str, float, float]] = []
     command_range = _parse_command(command_vx)
-    resolved = []
+    cells = []
     for robot in specs:
         build_model(robot, "flat")
         for name in names:
             terrain = make_terrain(name)
             check_feasible(terrain, robot)
             agent = make_expert(expert, robot, terrain)
-            sigma = float(noise) if noise is not None else float(agent.default_noise)
-            cell_noise.append((robot.id, name, sigma))
-            cell_commands.append((robot.id, name, *(agent.followed_command(v)
-                                                    for v in command_range)))
-            resolved.append((robot.id, name, agent.name, str(getattr(agent, "mode", ""))))
+            lo, hi = (agent.followed_command(v) for v in command_range)
+            cells.append(CellPlan(
+                robot=robot.id, terrain=name, expert=agent.name,
+                mode=str(getattr(agent, "mode", "")),
+                noise=float(noise) if noise is not None else float(agent.default_noise),
+                command=(lo, hi)))
     return CollectConfig(
         robots=tuple(specs), terrains=tuple(names), episodes=int(episodes),
         seconds=float(seconds), expert=expert, seed=int(seed),
         noise=None if noise is None else float(noise),
         pushes=bool(pushes), successful_only=bool(successful_only),
         command_vx=command_range,
-        cell_noise=tuple(cell_noise),
-        cell_commands=tuple(cell_commands),
-        resolved_experts=tuple(resolved),
+        cells=tuple(cells),
     )
