@@ -115,11 +115,20 @@ def init_distributed(backend: str = "auto", device: str = "cpu",
     return DistContext(rank, world, local_rank, dist.get_backend(), device)
 
 
-def shutdown() -> None:
-    """Leave the process group (no-op when none is initialised)."""
+def shutdown(wait_for_peers: bool = False) -> None:
+    """Leave the process group (no-op when none is initialised).
+
+    Args:
+        wait_for_peers: meet every rank at a barrier first (after a run that succeeded on this
+            rank). A rank that tore its gloo group down while rank 0 was still writing the run
+            aborted in native code ("terminate called without an active exception", SIGABRT;
+            seen in the torchrun test, rarely); after a failure there is nobody to wait for.
+    """
     import torch.distributed as dist
 
     if dist.is_available() and dist.is_initialized():
+        if wait_for_peers:
+            dist.barrier()
         dist.destroy_process_group()
 
 

@@ -145,6 +145,7 @@ def train(
         base = {k: stored[k] for k in (*_RESUMABLE, "model", "success") if k in stored}
         robot_encoding = robot_encoding or bool(stored.get("robot_encoding"))
     ctx = dd.init_distributed(dist_backend, device) if dd.launched_by_torchrun() else None
+    finished = False
     try:
         cfg = TrainConfig(data=data, out=str(out), steps=steps, threads=threads,
                           robot_encoding=robot_encoding,
@@ -154,13 +155,15 @@ def train(
         trainer = Trainer(cfg, resume=resume)
         if cfg.rank != 0:  # rank 0 reports for the job
             trainer.fit()
+            finished = True
             return
         with _ProgressView(cfg.steps, min(trainer.epoch, cfg.steps), cfg.log_every,
                            trainer.action_names) as view:
             rep = trainer.fit(view).to_dict()
+        finished = True
     finally:
         if ctx is not None:
-            dd.shutdown()
+            dd.shutdown(wait_for_peers=finished)
     if as_json:
         emit_json(rep)
     else:
