@@ -84,21 +84,22 @@ def raw_replay(ds_path: Path) -> tuple[float, float, int]:
 
 
 def run_collect(out: Path, robots: str, episodes: int, seconds: float, workers: int,
-                terrain: str = "flat", expert: str = "trot"):
+                terrain: str = "flat", expert: str = "trot", noise: float = 0.2):
     from locodata.sim.collect import collect
 
     if out.exists():
         shutil.rmtree(out)
     c0, w0 = time.process_time(), time.perf_counter()
     summary = collect(out, robots, terrain, episodes=episodes, seconds=seconds, expert=expert,
-                      workers=workers, seed=0, noise=0.2)
+                      workers=workers, seed=0, noise=noise)
     return time.process_time() - c0, time.perf_counter() - w0, summary
 
 
 def measure(out: Path, robots: str, episodes: int, seconds: float, terrain: str = "flat",
-            expert: str = "trot") -> dict:
+            expert: str = "trot", noise: float = 0.2) -> dict:
     """One in-process collection and the raw ``mj_step`` replay of what it recorded."""
-    cpu, wall, summary = run_collect(out, robots, episodes, seconds, 1, terrain, expert)
+    cpu, wall, summary = run_collect(out, robots, episodes, seconds, 1, terrain, expert,
+                                     noise)
     steps = summary.sim_steps
     raw_cpu, raw_wall, raw_steps = raw_replay(out)
     assert raw_steps == steps, (raw_steps, steps)
@@ -152,7 +153,9 @@ def main() -> None:
     parser.add_argument("--stairs-seconds", type=float, default=30.0,
                         help="episode length of the stair runs")
     parser.add_argument("--stairs-trot-robots", default="aliengo,stoch3,b2",
-                        help="robots for the trot's stairs mode on the stair terrain")
+                        help="robots for the trot's stairs mode on the stair terrain ('': none)")
+    parser.add_argument("--stairs-noise", type=float, default=0.2,
+                        help="DART noise of the stair collections (the crawl's default is 0.02)")
     args = parser.parse_args()
     worker_counts = [int(w) for w in args.workers.split(",")]
 
@@ -181,19 +184,23 @@ def main() -> None:
         if args.stairs:
             stairs = {
                 "terrain": args.stairs, "seconds": args.stairs_seconds,
+                "noise": args.stairs_noise,
                 "predict": measure(tmp / "stairs", args.robots, args.episodes,
-                                   args.stairs_seconds, args.stairs, "stairs"),
+                                   args.stairs_seconds, args.stairs, "stairs", args.stairs_noise),
                 "rule": measure(tmp / "stairs-rule", args.robots, args.episodes,
-                                args.stairs_seconds, args.stairs, rule),
-                "trot": measure(tmp / "stairs-trot", args.stairs_trot_robots, args.episodes,
-                                args.stairs_seconds, args.stairs, "trot"),
+                                args.stairs_seconds, args.stairs, rule, args.stairs_noise),
             }
+            if args.stairs_trot_robots:
+                stairs["trot"] = measure(tmp / "stairs-trot", args.stairs_trot_robots,
+                                         args.episodes, args.stairs_seconds, args.stairs, "trot",
+                                         args.stairs_noise)
             stairs["predict_cost_x"] = round(stairs["predict"]["us_per_control_step_cpu"]
                                              / stairs["rule"]["us_per_control_step_cpu"], 2)
             report(f"{args.stairs}, stairs (predict)", stairs["predict"])
             report(f"{args.stairs}, stairs (predict=False)", stairs["rule"])
-            report(f"{args.stairs}, trot stairs mode ({args.stairs_trot_robots})",
-                   stairs["trot"])
+            if args.stairs_trot_robots:
+                report(f"{args.stairs}, trot stairs mode ({args.stairs_trot_robots})",
+                       stairs["trot"])
             result["stairs"] = stairs
         print(json.dumps(result))
     finally:

@@ -124,6 +124,95 @@ def test_compiled_kernels_match_the_numpy_reference():
     np.testing.assert_allclose(force, stance_forces(*args), atol=1e-9)
 
 
+def test_compiled_step_helpers_match_independent_references():
+    import mujoco
+
+    from locodata.sim.experts import crawl_kernels as K
+    from locodata.sim.experts.crawl_geometry import MassModel, support_margin
+    from locodata.sim.experts.kinematics import LegKinematics
+
+    robot = robots.get("go1")
+    legs = LegKinematics(robot)
+    mm = MassModel(robot, legs)
+    weights = np.array([mm.w_trunk, mm.w_hip, mm.w_thigh, mm.w_calf, mm.w_foot])
+    rng = np.random.default_rng(3)
+    quat = rng.normal(size=4).astype(np.float32)
+    lin, ang = rng.normal(size=3).astype(np.float32), rng.normal(size=3).astype(np.float32)
+    base = np.array([0.3, -0.1, 0.35])
+    q = np.asarray(robot.default_joint_pos).reshape(4, 3) + rng.normal(0, 0.2, (4, 3))
+    q_des = q + rng.normal(0, 0.1, (4, 3))
+    rot, v, w, com, off_des = (np.empty((3, 3)), np.empty(3), np.empty(3), np.empty(3),
+                               np.empty(3))
+    K.crawl_sense(quat, lin, ang, base, q, q_des, legs.hip, legs.lateral, legs.l1, legs.l2,
+                  weights, rot, v, w, com, off_des)
+    ref = np.empty(9)
+    unit = quat.astype(np.float64) / np.linalg.norm(quat.astype(np.float64))
+    mujoco.mju_quat2Mat(ref, unit)
+    ref = ref.reshape(3, 3)
+    np.testing.assert_allclose(rot, ref, atol=1e-6)
+    np.testing.assert_allclose(v, ref @ lin, atol=1e-6)
+    np.testing.assert_allclose(w, ref @ ang, atol=1e-6)
+    np.testing.assert_allclose(com, base + ref @ mm.body_offset(q), atol=1e-6)
+    np.testing.assert_allclose(off_des, ref @ mm.body_offset(q_des), atol=1e-6)
+
+    # a shift from (0, 0, 0.3) to (0.1, 0.02, 0.32), pitch 0 -> 0.2, over 1 s from t = 2
+    shift = np.array([0.0, 0.0, 0.3, 0.0, 0.1, 0.02, 0.32, 0.2, 2.0, 1.0])
+    pos, vel = np.empty(3), np.empty(3)
+    corr, off = np.array([0.01, -0.01]), np.array([0.005, 0.0, 0.0])
+    assert K.shift_reference(1.0, shift, corr, off, pos, vel) == 0.0
+    np.testing.assert_allclose(pos, [0.005, -0.01, 0.3])
+    assert K.shift_reference(2.5, shift, corr, off, pos, vel) == pytest.approx(0.1)
+    np.testing.assert_allclose(pos, [0.055, 0.0, 0.31])
+    np.testing.assert_allclose(vel, 1.875 * np.array([0.1, 0.02, 0.02]))  # peak rate 30/16
+    assert K.shift_reference(9.0, shift, corr, off, pos, vel) == pytest.approx(0.2)
+    np.testing.assert_allclose(vel, 0.0)
+
+    times = np.array([0.0, 1.0, 3.0])
+    points = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.1], [0.2, 0.0, 0.1]])
+    point = np.empty(3)
+    for t, expected in ((-1.0, points[0]), (0.5, [0.0, 0.0, 0.05]), (2.0, [0.1, 0.0, 0.1]),
+                        (5.0, points[2])):
+        K.swing_point(t, times, points, point)
+        np.testing.assert_allclose(point, expected, atol=1e-12)
+
+    feet = rng.normal(0, 0.3, (4, 3))
+    for lifted in range(4):
+        others = [i for i in range(4) if i != lifted]
+        assert support_margin(com, feet, lifted) == pytest.approx(
+            triangle_margin(com[:2], feet[others, :2]), abs=1e-12)
+
+
+def test_rule_pose_keeps_every_leg_in_reach():
+    from locodata.sim.experts.crawl_pose_kernel import reach_interval, rule_pose
+
+    robot = robots.get("go1")
+    terrain = make_terrain("stairs:0.17")  # first riser at x = 1.0
+    planner = CrawlPlanner(robot, terrain, PlannerSettings())
+    s, model, r = planner.s, planner.model, robot.foot_radius
+    for front_x, front_z, level in ((0.60, r, True), (1.15, 0.17 + r, False)):
+        after = np.array([[front_x, 0.13, front_z], [front_x, -0.13, front_z],
+                          [front_x - 0.354, 0.13, r], [front_x - 0.354, -0.13, r]])
+        current = after[1] - np.array([0.15, 0.0, 0.0])  # FR lifts off 15 cm behind
+        support = after[[0, 2, 3], :2]
+        out = np.empty(5)
+        rule_pose(*terrain.kernel_args(), planner.hip, model.thigh_body,
+                  after[:, :2].mean(0), support, s.inset, np.zeros(3), after, current, 1,
+                  0.0, np.asarray(s.pitch_tries, dtype=np.float64), s.reach_backoff,
+                  s.pitch_window, s.pitch_fraction, s.pitch_from_feet,
+                  s.height_factor * planner.h0, *model.reach, out)
+        com_x, com_y, z, pitch, back = out
+        assert back == 0.0
+        assert triangle_margin(np.array([com_x, com_y]), support) >= s.inset - 1e-9
+        assert pitch == 0.0 if level else 0.2 < pitch < 0.5  # nose up over the first riser
+        feet = np.concatenate([after, [current]])
+        lo, hi = reach_interval(model.thigh_body, com_x, com_y, z, pitch, 0.0, feet,
+                                np.array([0, 1, 2, 3, 1]), *model.reach)
+        assert lo <= 1e-9 <= hi + 2e-9  # every hip-foot distance in reach at this height
+        lo, hi = reach_interval(model.thigh_body, com_x, com_y, z + 1.0, pitch, 0.0, feet,
+                                np.array([0, 1, 2, 3, 1]), *model.reach)
+        assert hi < 0.0  # a metre higher the legs cannot reach
+
+
 def test_rule_only_expert_climbs_13cm_stairs():
     env, _ = _run("stoch3", "stairs:0.13", seed=0, seconds=110.0, predict=False)
     assert env.termination == "success", env.termination

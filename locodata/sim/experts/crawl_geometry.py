@@ -20,27 +20,9 @@ import numpy as np
 
 from locodata.models import RobotSpec
 from locodata.sim.experts.kinematics import LegKinematics
+from locodata.sim.kernels import njit
 from locodata.sim.model import LEG_MASS_FRACTION, LEG_PART_FRACTIONS, TRUNK_MASS_FRACTION
 from locodata.sim.terrains import START_X, Terrain
-
-
-def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix (world ← body) of a (w, x, y, z) quaternion."""
-    w, x, y, z = (float(v) for v in q)
-    s = 2.0 / (w * w + x * x + y * y + z * z)
-    return np.array([
-        [1 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)],
-        [s * (x * y + w * z), 1 - s * (x * x + z * z), s * (y * z - w * x)],
-        [s * (x * z - w * y), s * (y * z + w * x), 1 - s * (x * x + y * y)],
-    ])
-
-
-def yaw_pitch_matrix(yaw: float, pitch_up: float) -> np.ndarray:
-    """World ← body rotation for a heading ``yaw`` and a nose-up ``pitch_up`` (rad)."""
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    cp, sp = math.cos(pitch_up), math.sin(pitch_up)
-    # Rz(yaw) @ Ry(-pitch_up): a positive pitch_up lifts the nose (+x towards +z).
-    return np.array([[cy * cp, -sy, -cy * sp], [sy * cp, cy, -sy * sp], [sp, 0.0, cp]])
 
 
 class MassModel:
@@ -79,50 +61,106 @@ class MassModel:
         return weighted / self.total
 
 
+@njit
+def _margin3(px: float, py: float, ax: float, ay: float, bx: float, by: float, cx: float,
+             cy: float) -> float:
+    area2 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+    if area2 < 0:
+        bx, by, cx, cy = cx, cy, bx, by
+    best = math.inf
+    for x0, y0, x1, y1 in ((ax, ay, bx, by), (bx, by, cx, cy), (cx, cy, ax, ay)):
+        ex, ey = x1 - x0, y1 - y0
+        cross = ex * (py - y0) - ey * (px - x0)
+        best = min(best, cross / max(math.hypot(ex, ey), 1e-9))
+    return best
+
+
+@njit
 def triangle_margin(point: np.ndarray, tri: np.ndarray) -> float:
     """Signed distance (m) from ``point`` (2,) to the nearest edge of ``tri`` (3, 2); > 0 inside."""
-    a, b, c = tri
-    area2 = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
-    if area2 < 0:
-        tri = tri[[0, 2, 1]]
-    edges = np.roll(tri, -1, axis=0) - tri
-    rel = point[None, :] - tri
-    cross = edges[:, 0] * rel[:, 1] - edges[:, 1] * rel[:, 0]
-    length = np.maximum(np.hypot(edges[:, 0], edges[:, 1]), 1e-9)
-    return float(np.min(cross / length))
+    return _margin3(point[0], point[1], tri[0, 0], tri[0, 1], tri[1, 0], tri[1, 1], tri[2, 0],
+                    tri[2, 1])
 
 
+@njit
+def support_margin(point: np.ndarray, feet: np.ndarray, lifted: int) -> float:
+    """:func:`triangle_margin` of ``point`` in the triangle of the feet (4, ≥2) other than
+    ``lifted`` (in leg order)."""
+    xy = np.empty((3, 2))
+    k = 0
+    for leg in range(4):
+        if leg != lifted:
+            xy[k, 0] = feet[leg, 0]
+            xy[k, 1] = feet[leg, 1]
+            k += 1
+    return _margin3(point[0], point[1], xy[0, 0], xy[0, 1], xy[1, 0], xy[1, 1], xy[2, 0],
+                    xy[2, 1])
+
+
+@njit
+def inset_triangle_into(tri: np.ndarray, inset: float, out: np.ndarray) -> None:
+    """:func:`inset_triangle` into ``out`` (3, 2) (compiled callers)."""
+    ax, ay, bx, by, cx, cy = tri[0, 0], tri[0, 1], tri[1, 0], tri[1, 1], tri[2, 0], tri[2, 1]
+    la = math.hypot(bx - cx, by - cy)
+    lb = math.hypot(cx - ax, cy - ay)
+    lc = math.hypot(ax - bx, ay - by)
+    perimeter = max(la + lb + lc, 1e-9)
+    ix = (la * ax + lb * bx + lc * cx) / perimeter
+    iy = (la * ay + lb * by + lc * cy) / perimeter
+    area = abs((bx - ax) * (cy - ay) - (by - ay) * (cx - ax)) * 0.5
+    radius = area / (0.5 * perimeter)
+    scale = 0.0 if radius <= inset else (radius - inset) / radius
+    for i in range(3):
+        out[i, 0] = ix + (tri[i, 0] - ix) * scale
+        out[i, 1] = iy + (tri[i, 1] - iy) * scale
+
+
+@njit
+def project_into_triangle_into(point: np.ndarray, tri: np.ndarray, inset: float,
+                               out: np.ndarray) -> None:
+    """:func:`project_into_triangle` into ``out`` (2,) (compiled callers)."""
+    shrunk = np.empty((3, 2))
+    inset_triangle_into(tri, inset, shrunk)
+    px, py = point[0], point[1]
+    if triangle_margin(point, shrunk) >= 0:
+        out[0], out[1] = px, py
+        return
+    same = True
+    for k in range(2):
+        if abs(shrunk[0, k] - shrunk[1, k]) > 1e-8 + 1e-5 * abs(shrunk[1, k]):
+            same = False
+    if same:
+        out[0], out[1] = shrunk[0, 0], shrunk[0, 1]
+        return
+    out[0], out[1] = px, py
+    best_d = math.inf
+    for i in range(3):
+        j = (i + 1) % 3
+        ex, ey = shrunk[j, 0] - shrunk[i, 0], shrunk[j, 1] - shrunk[i, 1]
+        t = ((px - shrunk[i, 0]) * ex + (py - shrunk[i, 1]) * ey) / max(ex * ex + ey * ey,
+                                                                      1e-12)
+        t = min(max(t, 0.0), 1.0)
+        qx, qy = shrunk[i, 0] + t * ex, shrunk[i, 1] + t * ey
+        d = math.hypot(qx - px, qy - py)
+        if d < best_d:
+            out[0], out[1], best_d = qx, qy, d
+
+
+# Compiled functions called from Python write into arrays they are given: a cached numba
+# function that returns a new array can fail to box it ("'descr' is NULL") after a cache load.
 def inset_triangle(tri: np.ndarray, inset: float) -> np.ndarray:
     """The triangle shrunk towards its incentre so every edge moves in by ``inset``."""
-    a, b, c = tri
-    la = float(np.hypot(*(b - c)))
-    lb = float(np.hypot(*(c - a)))
-    lc = float(np.hypot(*(a - b)))
-    perimeter = max(la + lb + lc, 1e-9)
-    incentre = (la * a + lb * b + lc * c) / perimeter
-    s = 0.5 * perimeter
-    area = abs((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])) * 0.5
-    radius = area / s
-    if radius <= inset:
-        return np.repeat(incentre[None, :], 3, axis=0)
-    return incentre + (tri - incentre) * ((radius - inset) / radius)
+    out = np.empty((3, 2))
+    inset_triangle_into(np.asarray(tri, dtype=np.float64), float(inset), out)
+    return out
 
 
 def project_into_triangle(point: np.ndarray, tri: np.ndarray, inset: float) -> np.ndarray:
     """The point of the inset triangle closest to ``point`` (the point itself if inside)."""
-    shrunk = inset_triangle(tri, inset)
-    if triangle_margin(point, shrunk) >= 0 or np.allclose(shrunk[0], shrunk[1]):
-        return point.copy() if triangle_margin(point, shrunk) >= 0 else shrunk[0].copy()
-    best, best_d = point, np.inf
-    for i in range(3):
-        p, q = shrunk[i], shrunk[(i + 1) % 3]
-        e = q - p
-        t = float(np.clip(np.dot(point - p, e) / max(float(np.dot(e, e)), 1e-12), 0.0, 1.0))
-        cand = p + t * e
-        d = float(np.hypot(*(cand - point)))
-        if d < best_d:
-            best, best_d = cand, d
-    return best
+    out = np.empty(2)
+    project_into_triangle_into(np.asarray(point, dtype=np.float64),
+                               np.asarray(tri, dtype=np.float64), float(inset), out)
+    return out
 
 
 class StairGeometry:

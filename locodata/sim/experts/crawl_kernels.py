@@ -215,3 +215,105 @@ def crawl_action(q, rot, rot_ref, base, v_world, omega_world, feet, p_ref, ref_v
             tau = -(jac[leg, 0, j] * fb[0] + jac[leg, 1, j] * fb[1] + jac[leg, 2, j] * fb[2])
             target = q_des[leg, j] + (tau / kp[leg, j] if stance[leg] else 0.0)
             action[3 * leg + j] = (target - q_default[3 * leg + j]) * inv_scale
+
+
+@njit
+def crawl_sense(quat, lin_body, ang_body, base, q, q_des, hip, lateral, l1, l2, weights, rot,
+                v_world, omega, com, com_offset_des):
+    """The crawl's view of one control step's state (all outputs world frame).
+
+    ``rot`` (world ← body) from the (w, x, y, z) quaternion, the base velocities, the measured
+    CoM (``base`` + offset of ``q``) and the CoM offset of the IK target ``q_des``.
+    """
+    w, x, y, z = float(quat[0]), float(quat[1]), float(quat[2]), float(quat[3])
+    s = 2.0 / (w * w + x * x + y * y + z * z)
+    rot[0, 0] = 1 - s * (y * y + z * z)
+    rot[0, 1] = s * (x * y - w * z)
+    rot[0, 2] = s * (x * z + w * y)
+    rot[1, 0] = s * (x * y + w * z)
+    rot[1, 1] = 1 - s * (x * x + z * z)
+    rot[1, 2] = s * (y * z - w * x)
+    rot[2, 0] = s * (x * z - w * y)
+    rot[2, 1] = s * (y * z + w * x)
+    rot[2, 2] = 1 - s * (x * x + y * y)
+    off = np.empty(3)
+    off_des = np.empty(3)
+    com_offset(q, hip, lateral, l1, l2, weights, off)
+    com_offset(q_des, hip, lateral, l1, l2, weights, off_des)
+    for i in range(3):
+        v = 0.0
+        wv = 0.0
+        c = 0.0
+        d = 0.0
+        for j in range(3):
+            v += rot[i, j] * lin_body[j]
+            wv += rot[i, j] * ang_body[j]
+            c += rot[i, j] * off[j]
+            d += rot[i, j] * off_des[j]
+        v_world[i] = v
+        omega[i] = wv
+        com[i] = base[i] + c
+        com_offset_des[i] = d
+
+
+@njit
+def _min_jerk(s):
+    s = min(max(s, 0.0), 1.0)
+    return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
+
+
+@njit
+def _min_jerk_rate(s):
+    s = min(max(s, 0.0), 1.0)
+    return 30.0 * s * s * (1.0 - s) ** 2
+
+
+@njit
+def shift_reference(t, shift, com_correction, com_offset_des, ref_pos, ref_vel):
+    """Trunk reference at time ``t`` of a CoM shift; returns its pitch.
+
+    ``shift`` = (CoM from (3), pitch from, CoM to (3), pitch to, start time, duration): a
+    minimum-jerk move, with the integral ``com_correction`` (2) added and the CoM offset
+    ``com_offset_des`` (3) taken off the horizontal position (writes ``ref_pos``, ``ref_vel``).
+    """
+    s = (t - shift[8]) / shift[9]
+    w = _min_jerk(s)
+    rate = _min_jerk_rate(s) / shift[9]
+    for i in range(3):
+        d = shift[4 + i] - shift[i]
+        ref_vel[i] = d * rate
+        ref_pos[i] = shift[i] + w * d
+    for i in range(2):
+        ref_pos[i] += com_correction[i] - com_offset_des[i]
+    return shift[3] + w * (shift[7] - shift[3])
+
+
+@njit
+def correct_com(t, shift, com, gain, limit, dt, com_correction):
+    """One step of the slow integral pulling the measured CoM onto the shift's reference."""
+    w = _min_jerk((t - shift[8]) / shift[9])
+    for i in range(2):
+        error = shift[i] + w * (shift[4 + i] - shift[i]) - com[i]
+        com_correction[i] = min(max(com_correction[i] + gain * dt * error, -limit), limit)
+
+
+@njit
+def swing_point(t, times, points, out):
+    """The swing target at time ``t``: minimum-jerk between the waypoints (``times`` rising)."""
+    n = times.shape[0]
+    i = np.searchsorted(times, t, side="right") - 1
+    i = min(max(i, 0), n - 2)
+    s = (t - times[i]) / max(times[i + 1] - times[i], 1e-6)
+    w = _min_jerk(s)
+    for k in range(3):
+        out[k] = points[i, k] + w * (points[i + 1, k] - points[i, k])
+
+
+@njit
+def yaw_pitch(yaw, pitch_up, out):
+    """World ← body rotation for a heading and a nose-up pitch (Rz(yaw) @ Ry(-pitch_up))."""
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    cp, sp = math.cos(pitch_up), math.sin(pitch_up)
+    out[0, 0], out[0, 1], out[0, 2] = cy * cp, -sy, -cy * sp
+    out[1, 0], out[1, 1], out[1, 2] = sy * cp, cy, -sy * sp
+    out[2, 0], out[2, 1], out[2, 2] = sp, 0.0, cp

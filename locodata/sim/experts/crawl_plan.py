@@ -42,6 +42,7 @@ from locodata.sim.experts.crawl_geometry import (
     triangle_margin,
     window_ground,
 )
+from locodata.sim.experts.crawl_pose_kernel import rule_pose
 from locodata.sim.terrains import Terrain
 
 _DEBUG = bool(os.environ.get("CRAWL_DEBUG"))
@@ -169,6 +170,7 @@ class CrawlPlanner:
         self.dx = k * self.leg * np.linspace(-s.search_shift, s.search_shift, n[0])
         self.dz = k * self.leg * np.linspace(-s.search_height, s.search_height, n[1])
         self.dpitch = k * np.radians(np.linspace(-s.search_pitch, s.search_pitch, n[2]))
+        self._pitch_tries = np.asarray(s.pitch_tries, dtype=np.float64)
         zz, pp = np.meshgrid(self.dz, self.dpitch, indexing="ij")
         self._zz, self._pp = zz.ravel(), pp.ravel()
 
@@ -260,28 +262,18 @@ class CrawlPlanner:
                    heading: float) -> tuple[np.ndarray, float, float]:
         """CoM, height and pitch without the search: the footholds' centre projected into the
         support triangle, moved back along the heading (up to ``reach_backoff``) until every
-        foot, the lift-off point included, can be within reach at some height."""
-        h = np.array([math.cos(heading), math.sin(heading)])
-        feet = np.concatenate([after, [current]])
-        legs = np.array([0, 1, 2, 3, leg])
-        best, best_gap = None, -math.inf
-        for back in np.arange(0.0, self.s.reach_backoff + 1e-9, 0.02):
-            com = project_into_triangle(centre - back * h, support, self.s.inset)
-            base_xy = com - com_offset[:2]
-            pitch0, z0 = self._nominal_pose(base_xy, after, heading)
-            for dp in self.s.pitch_tries:
-                pitch = pitch0 + math.radians(dp)
-                behind = float((base_xy - after[:, :2].mean(0)) @ h)
-                z = z0 + (math.tan(pitch) - math.tan(pitch0)) * behind
-                lo, hi = self._reach_interval(base_xy, z, pitch, heading, feet, legs)
-                if lo <= hi:
-                    self._backoff = float(back)
-                    return com, z + min(max(0.0, lo), hi), pitch
-                if hi - lo > best_gap:
-                    best, best_gap = (com, z + 0.5 * (lo + hi), pitch), hi - lo
-        assert best is not None
-        self._backoff = float(self.s.reach_backoff)
-        return best
+        foot, the lift-off point included, can be within reach at some height
+        (:func:`~locodata.sim.experts.crawl_pose_kernel.rule_pose`)."""
+        s = self.s
+        out = np.empty(5)
+        rule_pose(*self.terrain.kernel_args(), self.hip, self.model.thigh_body,
+                  np.ascontiguousarray(centre, dtype=np.float64), support, s.inset,
+                  np.asarray(com_offset, dtype=np.float64), after,
+                  np.asarray(current, dtype=np.float64), leg, heading, self._pitch_tries,
+                  s.reach_backoff, s.pitch_window, s.pitch_fraction, s.pitch_from_feet,
+                  s.height_factor * self.h0, *self.model.reach, out)
+        self._backoff = float(out[4])
+        return out[:2].copy(), float(out[2]), float(out[3])
 
     def _reach_interval(self, base_xy: np.ndarray, z: float, pitch: float, heading: float,
                         feet: np.ndarray, legs: np.ndarray) -> tuple[float, float]:

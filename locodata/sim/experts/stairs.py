@@ -64,9 +64,7 @@ from locodata.sim.experts import register_expert
 from locodata.sim.experts.base import Expert
 from locodata.sim.experts.crawl_geometry import (
     MassModel,
-    quat_to_matrix,
-    triangle_margin,
-    yaw_pitch_matrix,
+    support_margin,
 )
 from locodata.sim.experts.crawl_plan import (
     CrawlPlanner,
@@ -145,16 +143,6 @@ class CrawlParams(PlannerSettings):
     predict_height: tuple[float, ...] = (0.06,)
 
 
-def _min_jerk(s: float) -> float:
-    s = min(max(s, 0.0), 1.0)
-    return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
-
-
-def _min_jerk_rate(s: float) -> float:
-    s = min(max(s, 0.0), 1.0)
-    return 30.0 * s * s * (1.0 - s) ** 2
-
-
 class StairsExpert(Expert):
     """Statically stable crawl for stairs (and slopes or flat ground) with privileged heights.
 
@@ -188,7 +176,6 @@ class StairsExpert(Expert):
         self.legs = LegKinematics(robot)
         mm = MassModel(robot, self.legs)
         self._mass_weights = np.array([mm.w_trunk, mm.w_hip, mm.w_thigh, mm.w_calf, mm.w_foot])
-        self._offset = np.zeros(3)
         self._action = np.zeros(12)
         self._zero3 = np.zeros(3)
         self.leg = float(robot.leg_length)
@@ -247,43 +234,36 @@ class StairsExpert(Expert):
         """Read the state (and plan the first step on the first call)."""
         self._last = (observation, privileged)
         q = np.asarray(observation["joint_pos"], dtype=np.float64).reshape(4, 3)
-        rot = quat_to_matrix(privileged["base_quat"])
         base = np.asarray(privileged["base_pos"], dtype=np.float64)
-        v_world = rot @ np.asarray(privileged["base_lin_vel"], dtype=np.float64)
-        omega = rot @ np.asarray(observation["base_ang_vel"], dtype=np.float64)
         feet = np.asarray(privileged["foot_pos"], dtype=np.float64).reshape(4, 3)
-        force = np.asarray(privileged["foot_force"], dtype=np.float64)
-        self._feet, self._force, self._base, self._rot, self._v = feet, force, base, rot, v_world
-        self._q, self._omega = q, omega
+        self._feet, self._base, self._q = feet, base, q
+        self._force = np.asarray(privileged["foot_force"], dtype=np.float64)
         if not self._initialized:
             self._q_des = q.copy()
+        self._rot, self._v, self._omega = np.empty((3, 3)), np.empty(3), np.empty(3)
+        self._com, self._com_offset = np.empty(3), np.empty(3)
         lg = self.legs
-        K.com_offset(q, lg.hip, lg.lateral, lg.l1, lg.l2, self._mass_weights, self._offset)
-        self._com = base + rot @ self._offset
-        K.com_offset(self._q_des, lg.hip, lg.lateral, lg.l1, lg.l2, self._mass_weights,
-                     self._offset)
-        self._com_offset = rot @ self._offset
+        K.crawl_sense(privileged["base_quat"], privileged["base_lin_vel"],
+                      observation["base_ang_vel"], base, q, self._q_des, lg.hip, lg.lateral,
+                      lg.l1, lg.l2, self._mass_weights, self._rot, self._v, self._omega,
+                      self._com, self._com_offset)
         if not self._initialized:
-            self._initialize(base, rot, feet)
+            self._initialize(base, self._rot, feet)
         self._stance = ~self.in_swing
 
     def _command(self) -> np.ndarray:
         """The action of this control step from the current phase and references."""
         dt = CONTROL_DT
+        p = self.params
         self.t += dt
         if self.phase:
-            (c0, _), (c1, _) = self.shift_from, self.shift_to
-            w = _min_jerk((self.t - self.shift_t0) / self.shift_T)
-            error = c0[:2] + w * (c1[:2] - c0[:2]) - self._com[:2]
-            lim = self.params.com_correction
-            self.com_correction = np.clip(self.com_correction
-                                          + self.params.com_gain * dt * error, -lim, lim)
-
+            K.correct_com(self.t, self.shift, self._com, p.com_gain, p.com_correction, dt,
+                          self.com_correction)
         p_ref, pitch_ref = self._reference(self.t + dt)
-        rot_ref = yaw_pitch_matrix(self.yaw, pitch_ref)
+        rot_ref = np.empty((3, 3))
+        K.yaw_pitch(self.yaw, pitch_ref, rot_ref)
         swing_point = (self._swing_point(self.t + dt) if self.in_swing.any()
                        else self._zero3)
-        p = self.params
         lg = self.legs
         K.crawl_action(self._q, self._rot, rot_ref, self._base, self._v, self._omega,
                        self._feet, p_ref, self.ref_vel, self.anchor, self.in_swing,
@@ -306,7 +286,7 @@ class StairsExpert(Expert):
     def _advance(self, dt: float) -> None:
         p = self.params
         t = self.t + dt
-        if self.phase == SHIFT and t >= self.shift_t0 + self.shift_T:
+        if self.phase == SHIFT and t >= self.shift[8] + self.shift[9]:
             self.phase, self.phase_t0 = SETTLE, t
         if self.phase == SETTLE and (self._settled() or t - self.phase_t0 > p.settle_timeout):
             self._start_swing(t)
@@ -326,11 +306,12 @@ class StairsExpert(Expert):
     def _settled(self) -> bool:
         p = self.params
         leg = self.swing_leg
-        others = [i for i in range(4) if i != leg]
-        margin = triangle_margin(self._com[:2], self._feet[others, :2])
-        speed = float(np.hypot(self._v[0], self._v[1]))
-        loaded = bool(np.all(self._force[others] > self.loaded_force))
-        return margin >= p.settle_margin * p.inset and speed < p.settle_speed and loaded
+        if support_margin(self._com, self._feet, leg) < p.settle_margin * p.inset:
+            return False
+        if math.hypot(self._v[0], self._v[1]) >= p.settle_speed:
+            return False
+        force = self._force
+        return all(force[i] > self.loaded_force for i in range(4) if i != leg)
 
     # ---------------------------------------------------------------------------- plan
     def _plan(self, predict: bool = True) -> None:
@@ -387,23 +368,19 @@ class StairsExpert(Expert):
         duration = math.sqrt(5.77 * max(distance, 1e-3) * h / (GRAVITY * zmp))
         duration = max(duration, p.min_shift_time, abs(pitch - pitch_now) / 0.5,
                        float(abs(target[2] - p_now[2])) / 0.15)
-        self.shift_from = (p_now.copy(), pitch_now)
-        self.shift_to = (target, pitch)
-        self.shift_t0 = self.t
-        self.shift_T = duration
+        # CoM from, pitch from, CoM to, pitch to, start, duration (K.shift_reference)
+        self.shift = np.array([*p_now, pitch_now, *target, pitch, self.t, duration],
+                              dtype=np.float64)
         self.phase = SHIFT
 
     def _reference(self, t: float) -> tuple[np.ndarray, float]:
         """Trunk reference (position, pitch) at time t: the shift interpolates the CoM."""
         if self.phase == "":
             return self.ref_pos, self.ref_pitch
-        (c0, a0), (c1, a1) = self.shift_from, self.shift_to
-        s = (t - self.shift_t0) / self.shift_T
-        w = _min_jerk(s)
-        self.ref_vel = (c1 - c0) * (_min_jerk_rate(s) / self.shift_T)
-        ref = c0 + w * (c1 - c0)
-        ref[:2] += self.com_correction - self._com_offset[:2]
-        return ref, a0 + w * (a1 - a0)
+        ref, self.ref_vel = np.empty(3), np.empty(3)
+        pitch = K.shift_reference(t, self.shift, self.com_correction, self._com_offset, ref,
+                                  self.ref_vel)
+        return ref, pitch
 
     # --------------------------------------------------------------------------- swing
     def _start_swing(self, t: float, extra: float = 0.0) -> None:
@@ -417,7 +394,7 @@ class StairsExpert(Expert):
         seg = np.diff(pts, axis=0)
         horizontal = np.hypot(seg[:, 0], seg[:, 1])
         durations = np.maximum(np.maximum(horizontal / v_move, np.abs(seg[:, 2]) / v_up), 0.06)
-        self.swing_points = pts
+        self.swing_points = np.ascontiguousarray(pts, dtype=np.float64)
         self.swing_times = t + np.concatenate([[0.0], np.cumsum(durations)])
         self.swing_extra = extra
         self.in_swing[:] = False
@@ -425,10 +402,9 @@ class StairsExpert(Expert):
         self.phase, self.phase_t0 = SWING, t
 
     def _swing_point(self, t: float) -> np.ndarray:
-        times, pts = self.swing_times, self.swing_points
-        i = int(np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(pts) - 2))
-        s = (t - times[i]) / max(times[i + 1] - times[i], 1e-6)
-        return pts[i] + _min_jerk(s) * (pts[i + 1] - pts[i])
+        out = np.empty(3)
+        K.swing_point(t, self.swing_times, self.swing_points, out)
+        return out
 
     def _check_swing(self, t: float) -> None:
         p = self.params
@@ -438,14 +414,13 @@ class StairsExpert(Expert):
         mid_move = 0.5 * (times[1] + above)
         foot = self._feet[leg]
         touching = self._force[leg] > self.touch_force
-        near = (float(np.hypot(*(foot[:2] - self.foothold[:2]))) < p.touch_radius
-                and foot[2] < self.foothold[2] + 0.5 * self.radius)
-        if touching and (t >= above or near):
+        if touching and (t >= above or (
+                math.hypot(foot[0] - self.foothold[0], foot[1] - self.foothold[1])
+                < p.touch_radius and foot[2] < self.foothold[2] + 0.5 * self.radius)):
             self._touchdown(t)
             return
         if not self.repeat and t < mid_move:
-            others = [i for i in range(4) if i != leg]
-            if triangle_margin(self._com[:2], self._feet[others, :2]) < p.abort_margin:
+            if support_margin(self._com, self._feet, leg) < p.abort_margin:
                 self._abort_swing(t)
                 return
         lifted = foot[2] > self.swing_points[0, 2] + 0.01
@@ -463,7 +438,8 @@ class StairsExpert(Expert):
         here = self._swing_point(t)
         ground = float(self.terrain.ground_height(here[0], here[1])) + self.radius
         bottom = ground - p.overshoot
-        self.swing_points = np.array([here, here, here, [here[0], here[1], bottom]])
+        self.swing_points = np.array([here, here, here, [here[0], here[1], bottom]],
+                                     dtype=np.float64)
         duration = max(0.08, (here[2] - bottom) / (p.lift_speed * self.speed_scale))
         self.swing_times = np.array([t - 2e-3, t - 1e-3, t, t + duration])
         self.foothold = np.array([here[0], here[1], ground])
