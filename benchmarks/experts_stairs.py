@@ -43,6 +43,7 @@ def run_episode(robot: str, terrain: str, seed: int, expert: str, seconds: float
     import numpy as np
 
     from locodata.sim import LocoEnv, make_expert
+    from locodata.sim.episode_control import EpisodeRecorder, run_expert_episode
 
     env = LocoEnv(robot, terrain, command=(command, 0.0, 0.0), episode_seconds=seconds,
                   action_noise=noise)
@@ -50,19 +51,27 @@ def run_episode(robot: str, terrain: str, seed: int, expert: str, seconds: float
     obs, info = env.reset(seed=seed)
     agent.reset(env.robot, env.terrain, seed=seed)
     priv = info["privileged"]
-    start = time.perf_counter()
-    expert_s = 0.0
-    steps = 0
     x0 = float(priv["base_pos"][0])
-    while True:
-        t0 = time.perf_counter()
-        action = agent.act(obs, priv)
-        expert_s += time.perf_counter() - t0
-        obs, _, terminated, truncated, info = env.step(action)
-        priv = info["privileged"]
-        steps += 1
-        if terminated or truncated:
-            break
+
+    class Timed(EpisodeRecorder):
+        """Steps the env; the time outside ``env.step`` is the expert's (its search too)."""
+
+        env_s = 0.0
+
+        def step(self, action):
+            t0 = time.perf_counter()
+            obs, _, terminated, truncated, info = env.step(action)
+            self.env_s += time.perf_counter() - t0
+            return obs, info["privileged"], terminated or truncated
+
+    recorder = Timed()
+    start = time.perf_counter()
+    control = run_expert_episode(env, agent, obs, priv, recorder)
+    wall = time.perf_counter() - start
+    steps = env.steps
+    simulated = steps + (control.steps_given_up if control else 0)
+    expert_s = wall - recorder.env_s
+    priv = env.observation()[1]
     feet = np.asarray(priv["foot_pos"]).reshape(4, 3)
     sim_time = steps * env.dt
     return {
@@ -75,7 +84,10 @@ def run_episode(robot: str, terrain: str, seed: int, expert: str, seconds: float
         "goal_x": env.terrain.goal_x,
         "expert_us": round(1e6 * expert_s / max(steps, 1), 1),
         "expert_used": agent.name,
-        "wall_s": round(time.perf_counter() - start, 2),
+        "rewinds": control.rewinds if control else 0,
+        "steps_given_up": control.steps_given_up if control else 0,
+        "simulated_x": round(simulated / max(steps, 1), 3),
+        "wall_s": round(wall, 2),
     }
 
 

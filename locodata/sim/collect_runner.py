@@ -15,6 +15,7 @@ import numpy as np
 
 from locodata.features import PRIVILEGED_FEATURE_NAMES
 from locodata.sim.collect_config import CollectConfig, EpisodeTask
+from locodata.sim.episode_control import EpisodeRecorder, run_expert_episode
 from locodata.sim.kernels import FRAME_SLICES, FRAME_WIDTH
 from locodata.sim.workers import prepare_worker, worker_pool
 
@@ -43,6 +44,33 @@ class EpisodeResult:
     def length(self) -> int:
         return int(next(iter(self.arrays.values())).shape[0])
 
+
+
+class _Recorder(EpisodeRecorder):
+    """One episode's frames (observation at t), actions and applied actions, by step."""
+
+    def __init__(self, env) -> None:
+        self.env = env
+        n = env.max_steps
+        self.frames = np.empty((n, FRAME_WIDTH), np.float32)
+        self.actions = np.empty((n, 12), np.float32)
+        self.applied = np.empty((n, 12), np.float32)
+        self.t = 0
+
+    def step(self, action: np.ndarray):
+        t = self.t
+        self.frames[t] = self.env.last_frame
+        self.actions[t] = action
+        obs, _, terminated, truncated, info = self.env.step(action)
+        self.applied[t] = info["action_applied"]
+        self.t = t + 1
+        return obs, info["privileged"], terminated or truncated
+
+    def mark(self) -> int:
+        return self.t
+
+    def rewind(self, mark: int) -> None:
+        self.t = mark
 
 
 class EpisodeRunner:
@@ -77,26 +105,13 @@ class EpisodeRunner:
         started = time.perf_counter()
         obs, info = env.reset(seed=task.seed, options={"command": command})
         expert.reset(env.robot, env.terrain, seed=task.seed)
-        n = env.max_steps
-        frames = np.empty((n, FRAME_WIDTH), np.float32)
-        actions = np.empty((n, 12), np.float32)
-        applied = np.empty((n, 12), np.float32)
-        priv = info["privileged"]
-        t = 0
-        while True:
-            action = expert.act(obs, priv)
-            frames[t] = env.last_frame
-            actions[t] = action
-            obs, _, terminated, truncated, info = env.step(action)
-            applied[t] = info["action_applied"]
-            priv = info["privileged"]
-            t += 1
-            if terminated or truncated:
-                break
-        arrays = {k: frames[:t, FRAME_SLICES[k]]
+        recorder = _Recorder(env)
+        run_expert_episode(env, expert, obs, info["privileged"], recorder)
+        t = recorder.t
+        arrays = {k: recorder.frames[:t, FRAME_SLICES[k]]
                   for k in (*OBS_FEATURES, *PRIVILEGED_FEATURE_NAMES)}
-        arrays["action"] = actions[:t]
-        arrays["action_applied"] = applied[:t]
+        arrays["action"] = recorder.actions[:t]
+        arrays["action_applied"] = recorder.applied[:t]
         return EpisodeResult(
             task=task, robot_id=env.robot.id, terrain=task.terrain, expert=expert.name,
             command=command, arrays=arrays, success=bool(env.success),

@@ -311,11 +311,25 @@ class LocoEnv(gym.Env):
         self.data.xfrc_applied[self.info.trunk_body, :3] = force
 
     # ------------------------------------------------------------------------ observation
+    @property
+    def steps(self) -> int:
+        """Control steps taken since the reset (or since the restored snapshot's reset)."""
+        return self._steps
+
+    def observation(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """(observation, privileged) of the current step, as the last ``reset``/``step`` (or the
+        restored snapshot) returned them."""
+        return self._split(self.last_frame.copy())
+
     def _observe(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         f = np.empty(FRAME_WIDTH, np.float32)
         observe(*self._views, *self._indices, self.command, self.contact_threshold,
                 self._steps * CONTROL_DT >= SPEED_WARMUP_S, *self._terrain_args, f, self._aux)
         self.last_frame = f
+        return self._split(f)
+
+    @staticmethod
+    def _split(f: np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         obs = {"joint_pos": f[0:12], "joint_vel": f[12:24], "projected_gravity": f[24:27],
                "base_ang_vel": f[27:30], "command": f[30:33]}
         priv = {"base_lin_vel": f[33:36], "base_pos": f[36:39], "base_quat": f[39:43],

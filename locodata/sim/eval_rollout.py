@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from locodata.models import RobotSpec
+from locodata.sim.episode_control import EpisodeRecorder, run_expert_episode
 from locodata.sim.eval_results import EpisodeRecord, Trace
 from locodata.sim.workers import prepare_worker
 
@@ -141,6 +142,31 @@ class _EpisodeState:
         )
 
 
+class _StateRecorder(EpisodeRecorder):
+    """Steps one expert episode through :meth:`JobRunner._step_env`; a rewind restores the
+    episode's bookkeeping."""
+
+    def __init__(self, runner: JobRunner, st: _EpisodeState) -> None:
+        self.runner, self.st = runner, st
+
+    def step(self, action: np.ndarray):
+        out = self.runner._step_env(self.st, np.asarray(action, np.float64))
+        if out is None:  # a non-finite action ends the episode
+            return {}, {}, True
+        return out[0], out[1], self.st.done
+
+    def mark(self) -> tuple:
+        st = self.st
+        return (st.steps, st.done, st.termination, st.best_steps, st.best_progress, st.max_x,
+                len(st.base), len(st.contact), len(st.qpos), len(st.vectors))
+
+    def rewind(self, mark: tuple) -> None:
+        st = self.st
+        (st.steps, st.done, st.termination, st.best_steps, st.best_progress, st.max_x,
+         n_base, n_contact, n_qpos, n_vectors) = mark
+        del st.base[n_base:], st.contact[n_contact:], st.qpos[n_qpos:], st.vectors[n_vectors:]
+
+
 class JobRunner:
     """Runs jobs in one process, keeping envs, experts' factories and the policy model."""
 
@@ -224,11 +250,8 @@ class JobRunner:
             ex.reset(robot, st.env.terrain, seed=st.spec.seed)
             experts.append(ex)
         for i, st in enumerate(states):
-            obs, priv = obs_list[i], priv_list[i]
-            while not st.done:
-                out = self._step_env(st, np.asarray(experts[i].act(obs, priv), np.float64))
-                if out is not None:
-                    obs, priv = out
+            run_expert_episode(st.env, experts[i], obs_list[i], priv_list[i],
+                               _StateRecorder(self, st))
 
     def _run_policy(self, robot: RobotSpec, states, obs_list, priv_list) -> None:
         with _torch_threads_kept():  # in-process (workers <= 1): leave the caller's setting

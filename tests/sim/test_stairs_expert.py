@@ -293,3 +293,40 @@ def test_spread_limit_keeps_the_front_foothold_near_the_rear_feet():
                                                       0.02, pitch)
     spacing = robot.hip_offsets[0][0] - robot.hip_offsets[2][0]
     assert plan.foothold[0] <= 0.805 + spacing * np.cos(pitch) + 0.1 + 1e-9
+
+
+def test_episode_search_recovers_where_the_rule_falls_and_the_episode_replays(tmp_path):
+    import locodata
+    from locodata.sim.collect import collect
+    from locodata.sim.collect_config import episode_seed
+    from locodata.sim.episode_control import EpisodeRecorder, run_expert_episode
+    from locodata.sim.replay import check_replay
+
+    seed = episode_seed(0, "go1", "stairs:0.17", 0)  # the episode collect runs below
+
+    def run(**params):
+        env = LocoEnv("go1", "stairs:0.17", command=(0.05, 0.0, 0.0), episode_seconds=20.0,
+                      action_noise=0.02)
+        expert = make_expert("stairs", env.robot, env.terrain, **params)
+        obs, info = env.reset(seed=seed)
+        expert.reset(env.robot, env.terrain, seed=seed)
+
+        class Step(EpisodeRecorder):
+            def step(self, action):
+                obs, _, terminated, truncated, info = env.step(action)
+                return obs, info["privileged"], terminated or truncated
+
+        return env, run_expert_episode(env, expert, obs, info["privileged"], Step())
+
+    env, control = run(predict=False)
+    assert control is None and env.termination == "fall"  # the rule alone falls (~18 s)
+    env, control = run()
+    assert env.termination == "time_limit" and control.rewinds >= 1
+    assert control.steps_given_up > 0
+
+    pool = tmp_path / "pool"
+    collect(pool, "go1", "stairs:0.17", episodes=1, seconds=20.0, expert="stairs", workers=1,
+            seed=0, noise=0.02)
+    row = locodata.open(pool).episode_rows()[0]
+    assert (row["seed"], row["termination"], row["length"]) == (seed, "time_limit", 1000)
+    assert check_replay(pool, episodes=1) == []  # one continuous episode, rewinds and all

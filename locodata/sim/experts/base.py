@@ -18,13 +18,16 @@ Example:
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from locodata.errors import LocoDataError
 from locodata.models import RobotSpec
 from locodata.sim.terrains import Terrain
+
+if TYPE_CHECKING:
+    from locodata.sim.episode_control import EpisodeControl
 
 #: DART noise std (on the applied action) for an expert that declares none of its own: the
 #: reference pipeline's value (also used by policy-file experts).
@@ -73,3 +76,15 @@ class Expert(ABC):
     def describe(self) -> dict[str, Any]:
         """Parameters worth recording with the data (JSON-serialisable)."""
         return {"name": self.name}
+
+    def bind_episode(self, control: EpisodeControl | None) -> bool:
+        """Offered by the runner before an episode (and ``None`` after it): an expert that
+        searches inside the episode keeps ``control`` and returns True; it may then set
+        checkpoints and rewind to them (:mod:`locodata.sim.episode_control`). The default
+        does not search."""
+        return False
+
+    def episode_ending(self, termination: str | None) -> None:
+        """Called, for a searching expert, when the episode would end (``fall``, ``success``,
+        ``time_limit``); it may still rewind through its control."""
+        return None

@@ -30,6 +30,7 @@ import numpy as np
 
 from locodata.models import RobotSpec
 from locodata.sim.experts.crawl_plan import StepPlan
+from locodata.sim.kernels import njit
 from locodata.sim.terrains import Terrain
 
 if TYPE_CHECKING:
@@ -56,6 +57,33 @@ def candidate_plans(nominal: StepPlan, options: list[StepPlan], params: Any,
     return out
 
 
+class LegContact:
+    """Whether a thigh, calf or hip of the robot touches the terrain in an env's current
+    contacts (feet and trunk excluded)."""
+
+    def __init__(self, env: Any) -> None:
+        m = env.model
+        robot_geoms = np.asarray(m.geom_contype) == 2
+        robot_geoms[env.info.foot_geoms] = False
+        robot_geoms[np.flatnonzero(np.asarray(m.geom_bodyid) == env.info.trunk_body)] = False
+        self.leg_geom = robot_geoms
+        self.ground_geom = np.asarray(m.geom_bodyid) == 0
+
+    def touching(self, data: Any) -> bool:
+        if not data.ncon:
+            return False
+        return _leg_touches_ground(data.contact.geom, self.leg_geom, self.ground_geom)
+
+
+@njit
+def _leg_touches_ground(pairs: np.ndarray, leg: np.ndarray, ground: np.ndarray) -> bool:
+    for k in range(pairs.shape[0]):
+        a, b = pairs[k, 0], pairs[k, 1]
+        if (leg[a] and ground[b]) or (leg[b] and ground[a]):
+            return True
+    return False
+
+
 class RolloutPredictor:
     """Rolls out candidate leg steps of a crawl expert in a private copy of its world.
 
@@ -76,17 +104,9 @@ class RolloutPredictor:
         self.env = LocoEnv(robot, terrain, episode_seconds=1e5, randomize_start=False,
                            terminate_on_success=True)
         self.env.reset(seed=0)
-        m = self.env.model
-        robot_geoms = np.asarray(m.geom_contype) == 2
-        robot_geoms[self.env.info.foot_geoms] = False
-        robot_geoms[self._body_geoms(self.env.info.trunk_body)] = False
-        self._leg_geom = robot_geoms
-        self._ground_geom = np.asarray(m.geom_bodyid) == 0
+        self.contact = LegContact(self.env)
         self.rollouts = 0
         self.rollout_steps = 0
-
-    def _body_geoms(self, body: int) -> np.ndarray:
-        return np.flatnonzero(np.asarray(self.env.model.geom_bodyid) == body)
 
     # ------------------------------------------------------------------------------ state
     def _set_state(self, observation: dict[str, np.ndarray],
@@ -126,12 +146,7 @@ class RolloutPredictor:
             steps += 1
             observation, _, terminated, _, info = self.env.step(action)
             privileged = info["privileged"]
-            n = d.ncon
-            if n:
-                g1, g2 = d.contact.geom1[:n], d.contact.geom2[:n]
-                bad = ((self._leg_geom[g1] & self._ground_geom[g2])
-                       | (self._leg_geom[g2] & self._ground_geom[g1]))
-                contact_steps += int(bad.any())
+            contact_steps += self.contact.touching(d)
             max_roll = max(max_roll, abs(float(observation["projected_gravity"][1])))
             if terminated:
                 fell = self.env.termination == "fall"

@@ -54,7 +54,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import asdict, dataclass, fields, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -73,10 +73,14 @@ from locodata.sim.experts.crawl_plan import (
     swing_waypoints,
 )
 from locodata.sim.experts.crawl_predict import RolloutPredictor, candidate_plans
+from locodata.sim.experts.crawl_search import LegStepSearch
 from locodata.sim.experts.crawl_stance import GRAVITY
 from locodata.sim.experts.kinematics import LegKinematics
 from locodata.sim.model import CONTROL_DT
 from locodata.sim.terrains import Terrain, make_terrain
+
+if TYPE_CHECKING:
+    from locodata.sim.episode_control import EpisodeControl
 
 #: Leg order of the crawl (indices into FL, FR, RL, RR).
 CRAWL_ORDER = (2, 0, 3, 1)
@@ -110,6 +114,9 @@ class CrawlParams(PlannerSettings):
         restep_after: after this many aborted swings of one leg in a row, step the least
             loaded other foot instead (0: never).
         predict: check each leg step by rollouts (:mod:`~locodata.sim.experts.crawl_predict`).
+        episode_search: when the runner offers an episode control, check each leg step on the
+            episode itself instead of by rollouts, going back when it fails
+            (:mod:`~locodata.sim.experts.crawl_search`; needs ``predict``).
         predict_steps: leg steps each rollout covers (the candidate step and the next).
         predict_seconds: longest rollout.
         predict_pitch: extra trunk pitch (deg) of the pitched-up alternatives.
@@ -137,6 +144,7 @@ class CrawlParams(PlannerSettings):
     feasible_score: float = 0.0
     restep_after: int = 2
     predict: bool = True
+    episode_search: bool = True
     predict_steps: int = 2
     predict_seconds: float = 5.0
     predict_pitch: tuple[float, ...] = (6.0,)
@@ -162,6 +170,7 @@ class StairsExpert(Expert):
     def __init__(self, robot: RobotSpec, terrain: Terrain | str | None = None,
                  **params: Any) -> None:
         self.params = replace(CrawlParams(), **params)
+        self._search: LegStepSearch | None = None
         self.reset(robot, make_terrain(terrain or "flat"))
 
     def describe(self) -> dict[str, Any]:
@@ -225,9 +234,32 @@ class StairsExpert(Expert):
     # -------------------------------------------------------------------------------- act
     def act(self, observation: dict[str, np.ndarray],
             privileged: dict[str, np.ndarray]) -> np.ndarray:
-        self._sense(observation, privileged)
+        search = self._search
+        if search is not None:
+            if search.resume_window is not None:  # the runner went back to a checkpoint
+                w = search.resume_window
+                self.apply_plan(search.resume(self), w.leg, w.com_now, w.pitch_now)
+                return self._command()
+            self._sense(observation, privileged)
+            search.observe(self, observation)
+            if search.control.pending:
+                return self._action.copy()  # discarded: the runner rewinds first
+        else:
+            self._sense(observation, privileged)
         self._advance(CONTROL_DT)
         return self._command()
+
+    def bind_episode(self, control: EpisodeControl | None) -> bool:
+        p = self.params
+        if control is None or not (p.predict and p.episode_search):
+            self._search = None
+            return False
+        self._search = LegStepSearch(control, p)
+        return True
+
+    def episode_ending(self, termination: str | None) -> None:
+        if self._search is not None:
+            self._search.ending(self, termination)
 
     def _sense(self, observation: dict[str, np.ndarray],
                privileged: dict[str, np.ndarray]) -> None:
@@ -280,7 +312,15 @@ class StairsExpert(Expert):
             if isinstance(value, np.ndarray):
                 setattr(other, key, value.copy())
         other.predictor = None
+        other._search = None
         return other
+
+    def restore_from(self, state: StairsExpert) -> None:
+        """Become a copy of ``state`` (a :meth:`clone`), keeping this expert's predictor and
+        episode search."""
+        keep = {"predictor": self.predictor, "_search": self._search}
+        self.__dict__.update(state.clone().__dict__)
+        self.__dict__.update(keep)
 
     # -------------------------------------------------------------------------- phases
     def _advance(self, dt: float) -> None:
@@ -322,7 +362,10 @@ class StairsExpert(Expert):
         across = np.array([-math.sin(self.heading), math.cos(self.heading)])
         centre_line = float(self.anchor[:, :2].mean(0) @ across)
         plan, leg = self._choose_leg(p_now, pitch_now, offset, centre_line)
-        if predict and self.predictor is not None:
+        if predict and self._search is not None:
+            options = candidate_plans(plan, self.planner.options, self.params, self.leg)
+            plan = self._search.start(self, options, leg, com_now, pitch_now) or plan
+        elif predict and self.predictor is not None:
             options = candidate_plans(plan, self.planner.options, self.params, self.leg)
             plan = self.predictor.choose(self, options, leg, com_now, pitch_now)
         self.apply_plan(plan, leg, com_now, pitch_now)
