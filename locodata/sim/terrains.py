@@ -94,8 +94,10 @@ class Terrain:
 
     def ground_height(self, x, y):
         """True ground height (m) at world (x, y); numpy arrays or floats broadcast."""
-        from locodata.sim.kernels import ground_height_many
+        from locodata.sim.kernels import ground_height_at, ground_height_many
 
+        if np.ndim(x) == 0 and np.ndim(y) == 0:  # one point: no arrays (planners call this a lot)
+            return np.float64(ground_height_at(*self.kernel_args(), float(x), float(y)))
         x, y = np.broadcast_arrays(np.asarray(x, dtype=np.float64),
                                    np.asarray(y, dtype=np.float64))
         xs, ys = np.ascontiguousarray(x).ravel(), np.ascontiguousarray(y).ravel()

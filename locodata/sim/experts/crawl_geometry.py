@@ -20,7 +20,7 @@ import numpy as np
 
 from locodata.models import RobotSpec
 from locodata.sim.experts.kinematics import LegKinematics
-from locodata.sim.kernels import njit
+from locodata.sim.kernels import ground_height_at, njit
 from locodata.sim.model import LEG_MASS_FRACTION, LEG_PART_FRACTIONS, TRUNK_MASS_FRACTION
 from locodata.sim.terrains import START_X, Terrain
 
@@ -250,12 +250,20 @@ def window_ground(terrain: Terrain, x: np.ndarray, y: np.ndarray, half: float,
 def max_ground_along(terrain: Terrain, start: np.ndarray, end: np.ndarray, pad: float,
                      samples: int = 12) -> float:
     """Highest ground under the segment start→end (xy), widened by ``pad`` in x."""
-    t = np.linspace(0.0, 1.0, samples)
-    xs = start[0] + t * (end[0] - start[0])
-    ys = start[1] + t * (end[1] - start[1])
-    xs = np.concatenate([xs, xs + pad, xs - pad])
-    ys = np.concatenate([ys, ys, ys])
-    return float(np.max(terrain.ground_height(xs, ys)))
+    return _max_ground_along(*terrain.kernel_args(), float(start[0]), float(start[1]),
+                             float(end[0]), float(end[1]), float(pad), samples)
+
+
+@njit
+def _max_ground_along(code, tparams, hf, x0, y0, x1, y1, pad, samples):
+    top = -math.inf
+    for i in range(samples):
+        t = i / (samples - 1)
+        x = x0 + t * (x1 - x0)
+        y = y0 + t * (y1 - y0)
+        for dx in (0.0, pad, -pad):
+            top = max(top, ground_height_at(code, tparams, hf, x + dx, y))
+    return top
 
 
 def height_interval(hips: np.ndarray, feet: np.ndarray, lo: float, hi: float) -> tuple[float,

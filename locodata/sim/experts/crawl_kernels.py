@@ -13,7 +13,16 @@ import math
 import numpy as np
 
 from locodata.sim.experts.leg_ik_kernel import foot_to_joints
-from locodata.sim.kernels import njit
+from locodata.sim.kernels import (
+    O_ANG_VEL,
+    O_BASE_POS,
+    O_BASE_QUAT,
+    O_FOOT_POS,
+    O_FORCE,
+    O_JOINT_POS,
+    O_LIN_VEL,
+    njit,
+)
 
 GRAVITY = 9.81
 
@@ -257,6 +266,24 @@ def crawl_sense(quat, lin_body, ang_body, base, q, q_des, hip, lateral, l1, l2, 
 
 
 @njit
+def crawl_sense_frame(frame, q_des, hip, lateral, l1, l2, weights, q, base, feet, force, rot,
+                      v_world, omega, com, com_offset_des):
+    """:func:`crawl_sense` reading one LocoEnv frame (float32); also writes float64 copies of
+    the joint angles ``q`` (4, 3), ``base`` (3), ``feet`` (4, 3) and foot forces ``force``
+    (4)."""
+    for leg in range(4):
+        for k in range(3):
+            q[leg, k] = frame[O_JOINT_POS + 3 * leg + k]
+            feet[leg, k] = frame[O_FOOT_POS + 3 * leg + k]
+        force[leg] = frame[O_FORCE + leg]
+    for k in range(3):
+        base[k] = frame[O_BASE_POS + k]
+    crawl_sense(frame[O_BASE_QUAT:O_BASE_QUAT + 4], frame[O_LIN_VEL:O_LIN_VEL + 3],
+                frame[O_ANG_VEL:O_ANG_VEL + 3], base, q, q_des, hip, lateral, l1, l2, weights,
+                rot, v_world, omega, com, com_offset_des)
+
+
+@njit
 def _min_jerk(s):
     s = min(max(s, 0.0), 1.0)
     return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
@@ -317,3 +344,32 @@ def yaw_pitch(yaw, pitch_up, out):
     out[0, 0], out[0, 1], out[0, 2] = cy * cp, -sy, -cy * sp
     out[1, 0], out[1, 1], out[1, 2] = sy * cp, cy, -sy * sp
     out[2, 0], out[2, 1], out[2, 2] = sp, 0.0, cp
+
+
+@njit
+def crawl_command(t, dt, shifting, shift, com_gain, com_limit, com_correction, com,
+                  com_offset_des, yaw, ref_pos_still, ref_pitch_still, swinging, swing_times,
+                  swing_points, q, rot, base, v_world, omega_world, feet, ref_vel, anchors,
+                  in_swing, stance, hip, lateral, l1, l2, reach_min, reach_max, kp, q_default,
+                  inv_scale, mass, inertia, c_v, c_w, mu, action, q_des):
+    """One control step's action of the crawl at time ``t`` (the step's start; the trunk
+    reference is taken at ``t + dt``): the CoM integral (:func:`correct_com`), the shift's
+    reference (:func:`shift_reference`, or ``ref_pos_still``/``ref_pitch_still`` outside a
+    shift), its rotation, the swing target (:func:`swing_point`) and :func:`crawl_action`.
+    Writes ``com_correction``, ``ref_vel``, ``action`` and ``q_des``."""
+    p_ref = np.empty(3)
+    if shifting:
+        correct_com(t, shift, com, com_gain, com_limit, dt, com_correction)
+        pitch = shift_reference(t + dt, shift, com_correction, com_offset_des, p_ref, ref_vel)
+    else:
+        for i in range(3):
+            p_ref[i] = ref_pos_still[i]
+        pitch = ref_pitch_still
+    rot_ref = np.empty((3, 3))
+    yaw_pitch(yaw, pitch, rot_ref)
+    point = np.zeros(3)
+    if swinging:
+        swing_point(t + dt, swing_times, swing_points, point)
+    crawl_action(q, rot, rot_ref, base, v_world, omega_world, feet, p_ref, ref_vel, anchors,
+                 in_swing, stance, point, com, hip, lateral, l1, l2, reach_min, reach_max, kp,
+                 q_default, inv_scale, mass, inertia, c_v, c_w, mu, dt, action, q_des)

@@ -33,7 +33,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from locodata.models import RobotSpec
-from locodata.sim.experts.crawl_clearance import ClearanceModel, yaw_pitch_matrices
+from locodata.sim.experts.crawl_clearance import (
+    CALF_SAMPLES,
+    THIGH_SAMPLES,
+    ClearanceModel,
+    yaw_pitch_matrices,
+)
 from locodata.sim.experts.crawl_geometry import (
     StairGeometry,
     height_interval,
@@ -42,7 +47,7 @@ from locodata.sim.experts.crawl_geometry import (
     triangle_margin,
     window_ground,
 )
-from locodata.sim.experts.crawl_pose_kernel import rule_pose
+from locodata.sim.experts.crawl_pose_kernel import rule_candidate, rule_pose
 from locodata.sim.terrains import Terrain
 
 _DEBUG = bool(os.environ.get("CRAWL_DEBUG"))
@@ -171,6 +176,8 @@ class CrawlPlanner:
         self.dz = k * self.leg * np.linspace(-s.search_height, s.search_height, n[1])
         self.dpitch = k * np.radians(np.linspace(-s.search_pitch, s.search_pitch, n[2]))
         self._pitch_tries = np.asarray(s.pitch_tries, dtype=np.float64)
+        # a repair grid of only (0, 0) re-evaluates the same pose: skip it
+        self._repairs = any(v != 0.0 for v in (*s.repair_height, *s.repair_pitch))
         zz, pp = np.meshgrid(self.dz, self.dpitch, indexing="ij")
         self._zz, self._pp = zz.ravel(), pp.ravel()
 
@@ -326,49 +333,13 @@ class CrawlPlanner:
             path = swing_waypoints(self.terrain, self.stairs, current, foothold, self.radius,
                                    s.clearance, s.lift, 0.0)
             if s.search:
-                pitch0, z0 = self._nominal_pose(centre - com_offset[:2], after, heading)
-                coms = np.array([project_into_triangle(centre + d * h, support, s.inset)
-                                 for d in self.dx])
+                cand = self._searched_candidate(x, along_now, foothold, after, support,
+                                                centre, com_offset, heading, path, leg)
             else:
-                com, z0, pitch0 = self._rule_pose(centre, after, current, leg, support,
-                                                  com_offset, heading)
-                coms = com[None]
-            margins = np.array([triangle_margin(c, support) for c in coms])
-            n_pose = self._zz.size
-            base = np.empty((self.dx.size * n_pose, 3))
-            base[:, :2] = np.repeat(coms - com_offset[:2], n_pose, 0)
-            base[:, 2] = z0 + np.tile(self._zz, self.dx.size)
-            pitch = pitch0 + np.tile(self._pp, self.dx.size)
-            rot = yaw_pitch_matrices(heading, pitch)
-            feet = np.concatenate([after, path[:-1]])
-            legs = np.array([0, 1, 2, 3] + [leg] * (len(path) - 1))
-            lows = np.full(len(feet), self.model.reach[0])
-            lows[5:] = s.reach_swing * self.leg
-            gap, violation = self.model.evaluate(base, rot, feet, legs, heading, lows)
-            shift = np.linalg.norm(coms - centre, axis=1)
-            hips = base[:, None, :] + np.einsum("cij,lj->cli", rot, self.model.thigh_body)
-            ahead = (after[None, :, :2] - hips[:, :, :2]) @ h
-            overreach = np.maximum(ahead - s.max_ahead * self.leg, 0.0).sum(1)
-            score = (np.minimum(gap, s.clearance_cap) - 20.0 * violation - overreach
-                     - 5.0 * np.maximum(0.8 * s.inset - np.repeat(margins, n_pose), 0.0)
-                     - 0.01 * np.repeat(shift, n_pose) / 0.1
-                     - 0.02 * np.abs(base[:, 2] - z0) / 0.1
-                     - 0.02 * np.abs(pitch - pitch0) / 0.1
-                     + s.progress_bonus * min(x - along_now, s.stride) / 0.1)
-            i = int(np.argmax(score))
-            if s.min_gap is not None and not s.search and gap[i] < s.min_gap:
-                z_fix, p_fix, g_fix, v_fix = self._repair_pose(base[i], float(pitch[i]), heading,
-                                                               feet, legs, lows)
-                if g_fix - 20.0 * v_fix > gap[i] - 20.0 * violation[i]:
-                    base[i, 2], pitch[i], gap[i], violation[i] = z_fix, p_fix, g_fix, v_fix
-            terms = {"gap": float(gap[i]), "reach": float(violation[i]),
-                     "margin": float(margins[i // n_pose]), "ahead": float(overreach[i]),
-                     "back": 0.0 if s.search else self._backoff}
-            cand = StepPlan(foothold=foothold, com=coms[i // n_pose], z=float(base[i, 2]),
-                            pitch=float(pitch[i]), apex=float(path[-2, 2]),
-                            score=float(score[i]), terms=terms)
+                cand = self._rule_candidate(x, along_now, foothold, after, current, leg, centre,
+                                            support, com_offset, heading, path)
             options.append((float(x), cand))
-            if best is None or score[i] > best.score:
+            if best is None or cand.score > best.score:
                 best = cand
         assert best is not None
         self.options = [p for _, p in options]
@@ -377,6 +348,83 @@ class CrawlPlanner:
         if s.min_gap is not None:
             return self._pick_clear(options, nominal)
         return options[0][1]
+
+    def _searched_candidate(self, x: float, along_now: float, foothold: np.ndarray,
+                            after: np.ndarray, support: np.ndarray, centre: np.ndarray,
+                            com_offset: np.ndarray, heading: float, path: np.ndarray,
+                            leg: int) -> StepPlan:
+        """The best pose of the search grid (CoM slid along the heading × height × pitch)
+        for one foothold candidate."""
+        s = self.s
+        h = np.array([math.cos(heading), math.sin(heading)])
+        pitch0, z0 = self._nominal_pose(centre - com_offset[:2], after, heading)
+        coms = np.array([project_into_triangle(centre + d * h, support, s.inset)
+                         for d in self.dx])
+        margins = np.array([triangle_margin(c, support) for c in coms])
+        n_pose = self._zz.size
+        base = np.empty((self.dx.size * n_pose, 3))
+        base[:, :2] = np.repeat(coms - com_offset[:2], n_pose, 0)
+        base[:, 2] = z0 + np.tile(self._zz, self.dx.size)
+        pitch = pitch0 + np.tile(self._pp, self.dx.size)
+        rot = yaw_pitch_matrices(heading, pitch)
+        feet = np.concatenate([after, path[:-1]])
+        legs = np.array([0, 1, 2, 3] + [leg] * (len(path) - 1))
+        lows = np.full(len(feet), self.model.reach[0])
+        lows[5:] = s.reach_swing * self.leg
+        gap, violation = self.model.evaluate(base, rot, feet, legs, heading, lows)
+        shift = np.linalg.norm(coms - centre, axis=1)
+        hips = base[:, None, :] + np.einsum("cij,lj->cli", rot, self.model.thigh_body)
+        ahead = (after[None, :, :2] - hips[:, :, :2]) @ h
+        overreach = np.maximum(ahead - s.max_ahead * self.leg, 0.0).sum(1)
+        score = (np.minimum(gap, s.clearance_cap) - 20.0 * violation - overreach
+                 - 5.0 * np.maximum(0.8 * s.inset - np.repeat(margins, n_pose), 0.0)
+                 - 0.01 * np.repeat(shift, n_pose) / 0.1
+                 - 0.02 * np.abs(base[:, 2] - z0) / 0.1
+                 - 0.02 * np.abs(pitch - pitch0) / 0.1
+                 + s.progress_bonus * min(x - along_now, s.stride) / 0.1)
+        i = int(np.argmax(score))
+        terms = {"gap": float(gap[i]), "reach": float(violation[i]),
+                 "margin": float(margins[i // n_pose]), "ahead": float(overreach[i]),
+                 "back": 0.0}
+        return StepPlan(foothold=foothold, com=coms[i // n_pose], z=float(base[i, 2]),
+                        pitch=float(pitch[i]), apex=float(path[-2, 2]), score=float(score[i]),
+                        terms=terms)
+
+    def _rule_candidate(self, x: float, along_now: float, foothold: np.ndarray,
+                        after: np.ndarray, current: np.ndarray, leg: int, centre: np.ndarray,
+                        support: np.ndarray, com_offset: np.ndarray, heading: float,
+                        path: np.ndarray) -> StepPlan:
+        """The plan of one foothold candidate in its rule pose (no pose search)."""
+        s, model = self.s, self.model
+        com, z, pitch = self._rule_pose(centre, after, current, leg, support, com_offset,
+                                        heading)
+        margin = triangle_margin(com, support)
+        terms = np.empty(3)
+        rule_candidate(*self.terrain.kernel_args(), model.thigh_body, com,
+                       np.ascontiguousarray(com_offset, dtype=np.float64), z, pitch, heading,
+                       after, path, leg, model.l1, model.l2, model.r_thigh, model.r_calf,
+                       model.reach[0], s.reach_swing * self.leg, model.reach[1],
+                       model.trunk_points, THIGH_SAMPLES, CALF_SAMPLES, s.max_ahead * self.leg,
+                       terms)
+        gap, violation, overreach = (float(v) for v in terms)
+        shift = math.hypot(com[0] - centre[0], com[1] - centre[1])
+        score = (min(gap, s.clearance_cap) - 20.0 * violation - overreach
+                 - 5.0 * max(0.8 * s.inset - margin, 0.0) - 0.01 * shift / 0.1
+                 + s.progress_bonus * min(x - along_now, s.stride) / 0.1)
+        if s.min_gap is not None and gap < s.min_gap and self._repairs:
+            feet = np.concatenate([after, path[:-1]])
+            legs = np.array([0, 1, 2, 3] + [leg] * (len(path) - 1))
+            lows = np.full(len(feet), model.reach[0])
+            lows[5:] = s.reach_swing * self.leg
+            base = np.array([com[0] - com_offset[0], com[1] - com_offset[1], z])
+            z_fix, p_fix, g_fix, v_fix = self._repair_pose(base, pitch, heading, feet, legs,
+                                                           lows)
+            if g_fix - 20.0 * v_fix > gap - 20.0 * violation:
+                z, pitch, gap, violation = z_fix, p_fix, g_fix, v_fix
+        terms_out = {"gap": gap, "reach": violation, "margin": margin, "ahead": overreach,
+                     "back": self._backoff}
+        return StepPlan(foothold=foothold, com=com, z=float(z), pitch=float(pitch),
+                        apex=float(path[-2, 2]), score=float(score), terms=terms_out)
 
     def _repair_pose(self, base: np.ndarray, pitch: float, heading: float, feet: np.ndarray,
                      legs: np.ndarray, lows: np.ndarray) -> tuple[float, float, float, float]:

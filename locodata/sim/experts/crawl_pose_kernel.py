@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from locodata.sim.experts.crawl_clearance import pose_gaps
 from locodata.sim.experts.crawl_geometry import project_into_triangle_into
 from locodata.sim.kernels import ground_height_at, njit
 
@@ -129,3 +130,51 @@ def rule_pose(code, tparams, hf, hip, thigh_body, centre, support, inset, com_of
                 best_gap = hi - lo
                 out[0], out[1], out[2], out[3] = com[0], com[1], z + 0.5 * (lo + hi), pitch
     out[4] = reach_backoff
+
+
+@njit
+def rule_candidate(code, tparams, hf, thigh_body, com, com_offset, z, pitch, heading, after,
+                   path, leg, l1, l2, r_thigh, r_calf, reach_lo, reach_swing, reach_hi,
+                   trunk_points, thigh_samples, calf_samples, max_ahead, out):
+    """Clearance terms of one foothold candidate in its rule pose; writes ``out`` = (gap,
+    reach violation, overreach).
+
+    The pose (trunk at the CoM ``com`` minus ``com_offset``, height ``z``, ``pitch``) is
+    checked by :func:`~locodata.sim.experts.crawl_clearance.pose_gaps` against the feet
+    ``after`` (4, 3) and the swing path's points but its last (the lift-off point keeps the
+    stance bound ``reach_lo``, the later points ``reach_swing``); the overreach sums how far
+    each foot lies more than ``max_ahead`` ahead of its hip along the heading.
+    """
+    c, s = math.cos(heading), math.sin(heading)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    base = np.empty((1, 3))
+    base[0, 0] = com[0] - com_offset[0]
+    base[0, 1] = com[1] - com_offset[1]
+    base[0, 2] = z
+    rot = np.zeros((1, 3, 3))
+    rot[0, 0, 0], rot[0, 0, 1], rot[0, 0, 2] = c * cp, -s, -c * sp
+    rot[0, 1, 0], rot[0, 1, 1], rot[0, 1, 2] = s * cp, c, -s * sp
+    rot[0, 2, 0], rot[0, 2, 2] = sp, cp
+    n = 4 + path.shape[0] - 1
+    feet = np.empty((n, 3))
+    legs = np.empty(n, np.int64)
+    lows = np.empty(n)
+    for k in range(n):
+        for i in range(3):
+            feet[k, i] = after[k, i] if k < 4 else path[k - 4, i]
+        legs[k] = k if k < 4 else leg
+        lows[k] = reach_lo if k < 5 else reach_swing
+    gap = np.empty(1)
+    violation = np.empty(1)
+    pose_gaps(code, tparams, hf, thigh_body, base, rot, feet, legs, heading, l1, l2, r_thigh,
+              r_calf, lows, reach_hi, trunk_points, thigh_samples, calf_samples, gap, violation)
+    overreach = 0.0
+    for k in range(4):
+        hx = base[0, 0]
+        hy = base[0, 1]
+        for j in range(3):
+            hx += rot[0, 0, j] * thigh_body[k, j]
+            hy += rot[0, 1, j] * thigh_body[k, j]
+        ahead = (after[k, 0] - hx) * c + (after[k, 1] - hy) * s
+        overreach += max(ahead - max_ahead, 0.0)
+    out[0], out[1], out[2] = gap[0], violation[0], overreach

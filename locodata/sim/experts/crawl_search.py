@@ -53,8 +53,6 @@ class _Window:
     stop_at: int = 0
     aborts0: int = 0
     steps0: int = 0
-    max_roll: float = 0.0
-    contact_steps: int = 0
 
 
 class LegStepSearch:
@@ -71,6 +69,10 @@ class LegStepSearch:
         self.contact = LegContact(control.env)
         self.windows: list[_Window] = []
         self.horizon = int(round(params.predict_seconds / control.env.dt))
+        # per env step (index = steps taken): |projected gravity y| and leg-terrain contact;
+        # a rewind overwrites the steps given up
+        self.roll = np.zeros(control.env.max_steps + 1)
+        self.touch = np.zeros(control.env.max_steps + 1, dtype=bool)
         self.resume_window: _Window | None = None
 
     # ------------------------------------------------------------------------- windows
@@ -95,19 +97,19 @@ class LegStepSearch:
         window.stop_at = plans_after + self.params.predict_steps - 1
         window.aborts0 = expert.aborts
         window.steps0 = self.control.env.steps
-        window.max_roll = 0.0
-        window.contact_steps = 0
 
     def observe(self, expert: StairsExpert, observation: dict[str, np.ndarray]) -> None:
         """After each env step: update the open windows and close the ones that ran out."""
         if not self.windows:
             return
-        roll = abs(float(observation["projected_gravity"][1]))
-        touching = self.contact.touching(self.control.env.data)
-        for w in self.windows:
-            w.max_roll = max(w.max_roll, roll)
-            w.contact_steps += touching
-        self._close_due(expert, planning=False)
+        env = self.control.env
+        self.roll[env.steps] = abs(float(observation["projected_gravity"][1]))
+        self.touch[env.steps] = self.contact.touching(env.data)
+        # Windows are judged whole even once an abort or a roll past the limit has failed
+        # them: when every candidate fails, the cheapest over the whole window is kept, and
+        # judging early (on part of the window) lost 3 of 20 such Go1 17 cm episodes.
+        if env.steps - self.windows[0].steps0 >= self.horizon:  # the oldest runs out first
+            self._close_due(expert, planning=False)
 
     def _close_due(self, expert: StairsExpert, planning: bool) -> None:
         next_plans = expert.plans_made + (1 if planning else 0)
@@ -132,11 +134,14 @@ class LegStepSearch:
         env = self.control.env
         horizon = self.horizon
         steps = env.steps - w.steps0
-        roll = math.degrees(math.asin(min(w.max_roll, 1.0)))
+        seen = slice(w.steps0 + 1, env.steps + 1)
+        max_roll = float(self.roll[seen].max()) if steps > 0 else 0.0
+        contact_steps = int(self.touch[seen].sum())
+        roll = math.degrees(math.asin(min(max_roll, 1.0)))
         progress = float(expert._last[1]["base_pos"][0]) - w.x0
         aborts = expert.aborts - w.aborts0
         cost = (FALL_COST * fell + 10.0 * max(horizon - steps, 0) * fell / horizon
-                + 5.0 * w.contact_steps * env.dt + 5.0 * aborts + roll / 10.0
+                + 5.0 * contact_steps * env.dt + 5.0 * aborts + roll / 10.0
                 - progress / max(expert.leg, 1e-9))
         ok = not fell and aborts == 0 and roll < MAX_ROLL_DEG and progress > 0.0
         if ok or w.final:

@@ -186,7 +186,8 @@ class StairsExpert(Expert):
         mm = MassModel(robot, self.legs)
         self._mass_weights = np.array([mm.w_trunk, mm.w_hip, mm.w_thigh, mm.w_calf, mm.w_foot])
         self._action = np.zeros(12)
-        self._zero3 = np.zeros(3)
+        self._no_shift = np.zeros(10)
+        self._no_swing = (np.zeros(2), np.zeros((2, 3)))
         self.leg = float(robot.leg_length)
         self.mass = float(robot.mass)
         self.radius = float(robot.foot_radius)
@@ -265,44 +266,50 @@ class StairsExpert(Expert):
                privileged: dict[str, np.ndarray]) -> None:
         """Read the state (and plan the first step on the first call)."""
         self._last = (observation, privileged)
-        q = np.asarray(observation["joint_pos"], dtype=np.float64).reshape(4, 3)
-        base = np.asarray(privileged["base_pos"], dtype=np.float64)
-        feet = np.asarray(privileged["foot_pos"], dtype=np.float64).reshape(4, 3)
-        self._feet, self._base, self._q = feet, base, q
-        self._force = np.asarray(privileged["foot_force"], dtype=np.float64)
         if not self._initialized:
-            self._q_des = q.copy()
-        self._rot, self._v, self._omega = np.empty((3, 3)), np.empty(3), np.empty(3)
-        self._com, self._com_offset = np.empty(3), np.empty(3)
+            (self._q, self._base, self._feet, self._force, self._rot, self._v, self._omega,
+             self._com, self._com_offset) = (np.empty(shape) for shape in
+                                             ((4, 3), 3, (4, 3), 4, (3, 3), 3, 3, 3, 3))
+            self._q_des = np.asarray(observation["joint_pos"], np.float64).reshape(4, 3).copy()
         lg = self.legs
-        K.crawl_sense(privileged["base_quat"], privileged["base_lin_vel"],
-                      observation["base_ang_vel"], base, q, self._q_des, lg.hip, lg.lateral,
-                      lg.l1, lg.l2, self._mass_weights, self._rot, self._v, self._omega,
-                      self._com, self._com_offset)
+        frame = privileged.get("frame")
+        if frame is not None:
+            K.crawl_sense_frame(frame, self._q_des, lg.hip, lg.lateral, lg.l1, lg.l2,
+                                self._mass_weights, self._q, self._base, self._feet,
+                                self._force, self._rot, self._v, self._omega, self._com,
+                                self._com_offset)
+        else:
+            self._q[:] = np.asarray(observation["joint_pos"]).reshape(4, 3)
+            self._base[:] = privileged["base_pos"]
+            self._feet[:] = np.asarray(privileged["foot_pos"]).reshape(4, 3)
+            self._force[:] = privileged["foot_force"]
+            K.crawl_sense(privileged["base_quat"], privileged["base_lin_vel"],
+                          observation["base_ang_vel"], self._base, self._q, self._q_des, lg.hip,
+                          lg.lateral, lg.l1, lg.l2, self._mass_weights, self._rot, self._v,
+                          self._omega, self._com, self._com_offset)
         if not self._initialized:
-            self._initialize(base, self._rot, feet)
+            self._initialize(self._base, self._rot, self._feet)
+        # the stance force feed-forward uses the legs in stance when the step began
         self._stance = ~self.in_swing
 
     def _command(self) -> np.ndarray:
         """The action of this control step from the current phase and references."""
         dt = CONTROL_DT
         p = self.params
-        self.t += dt
-        if self.phase:
-            K.correct_com(self.t, self.shift, self._com, p.com_gain, p.com_correction, dt,
-                          self.com_correction)
-        p_ref, pitch_ref = self._reference(self.t + dt)
-        rot_ref = np.empty((3, 3))
-        K.yaw_pitch(self.yaw, pitch_ref, rot_ref)
-        swing_point = (self._swing_point(self.t + dt) if self.in_swing.any()
-                       else self._zero3)
         lg = self.legs
-        K.crawl_action(self._q, self._rot, rot_ref, self._base, self._v, self._omega,
-                       self._feet, p_ref, self.ref_vel, self.anchor, self.in_swing,
-                       self._stance, swing_point, self._com, lg.hip, lg.lateral, lg.l1, lg.l2,
-                       lg.reach_min, lg.reach_max, self.kp, self.q_default, self.inv_scale,
-                       self.mass, self.inertia, p.damping_v, p.damping_w, 0.5, dt,
-                       self._action, self._q_des)
+        self.t += dt
+        shifting = bool(self.phase)
+        swinging = bool(self.in_swing[self.swing_leg])
+        K.crawl_command(self.t, dt, shifting, self.shift if shifting else self._no_shift,
+                        p.com_gain, p.com_correction, self.com_correction, self._com,
+                        self._com_offset, self.yaw, self.ref_pos, self.ref_pitch, swinging,
+                        self.swing_times if swinging else self._no_swing[0],
+                        self.swing_points if swinging else self._no_swing[1], self._q,
+                        self._rot, self._base, self._v, self._omega, self._feet, self.ref_vel,
+                        self.anchor, self.in_swing, self._stance, lg.hip, lg.lateral, lg.l1,
+                        lg.l2, lg.reach_min, lg.reach_max, self.kp, self.q_default,
+                        self.inv_scale, self.mass, self.inertia, p.damping_v, p.damping_w, 0.5,
+                        self._action, self._q_des)
         return self._action.copy()
 
     def clone(self) -> StairsExpert:
