@@ -90,7 +90,7 @@ class RolloutPredictor:
     Args:
         robot: the robot.
         terrain: the terrain.
-        params: the expert's :class:`~locodata.sim.experts.stairs.CrawlParams`.
+        params: the expert's :class:`~locodata.sim.experts.crawl_params.CrawlParams`.
     """
 
     def __init__(self, robot: RobotSpec, terrain: Terrain, params: Any) -> None:

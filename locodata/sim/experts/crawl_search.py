@@ -60,7 +60,7 @@ class LegStepSearch:
 
     Args:
         control: the running episode's control.
-        params: the expert's :class:`~locodata.sim.experts.stairs.CrawlParams`.
+        params: the expert's :class:`~locodata.sim.experts.crawl_params.CrawlParams`.
     """
 
     def __init__(self, control: EpisodeControl, params) -> None:
