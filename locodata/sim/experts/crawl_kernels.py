@@ -234,6 +234,8 @@ def crawl_sense(quat, lin_body, ang_body, base, q, q_des, hip, lateral, l1, l2, 
     ``rot`` (world ← body) from the (w, x, y, z) quaternion, the base velocities, the measured
     CoM (``base`` + offset of ``q``) and the CoM offset of the IK target ``q_des``.
     """
+    # in float64 from the float32 frame, as the crawl always did (the trot's kernel multiplies
+    # the float32 components, and its measured results depend on that)
     w, x, y, z = float(quat[0]), float(quat[1]), float(quat[2]), float(quat[3])
     s = 2.0 / (w * w + x * x + y * y + z * z)
     rot[0, 0] = 1 - s * (y * y + z * z)
