@@ -330,3 +330,35 @@ def test_episode_search_recovers_where_the_rule_falls_and_the_episode_replays(tm
     row = locodata.open(pool).episode_rows()[0]
     assert (row["seed"], row["termination"], row["length"]) == (seed, "time_limit", 1000)
     assert check_replay(pool, episodes=1) == []  # one continuous episode, rewinds and all
+
+
+def test_episode_search_backs_up_a_leg_step_when_every_candidate_fails(monkeypatch):
+    from locodata.sim.episode_control import EpisodeRecorder, run_expert_episode
+    from locodata.sim.experts import crawl_search
+
+    def run():
+        env = LocoEnv("go1", "stairs:0.17", command=(0.05, 0.0, 0.0), episode_seconds=60.0)
+        expert = make_expert("stairs", env.robot, env.terrain)
+        obs, info = env.reset(seed=39)
+        expert.reset(env.robot, env.terrain, seed=39)
+
+        class Step(EpisodeRecorder):
+            def step(self, action):
+                obs, _, terminated, truncated, info = env.step(action)
+                return obs, info["privileged"], terminated or truncated
+
+        run_expert_episode(env, expert, obs, info["privileged"], Step())
+        return env
+
+    backed_up = []
+    original = crawl_search.LegStepSearch._backtrack
+
+    def counted(self, window):
+        done = original(self, window)
+        backed_up.append(done)
+        return done
+
+    monkeypatch.setattr(crawl_search.LegStepSearch, "_backtrack", counted)
+    assert run().termination == "time_limit" and any(backed_up)
+    monkeypatch.setattr(crawl_search.LegStepSearch, "_backtrack", lambda self, window: False)
+    assert run().termination == "fall"  # keeping the cheapest failed candidate: a fall (~55 s)

@@ -9,9 +9,11 @@ same check on the real episode instead: at each leg step it sets a checkpoint an
 nominal step run; the window closes when the expert plans the step after next (or after
 ``predict_seconds``), and it is judged as a rollout would be (no fall, no aborted swing, roll
 under 10°, forward progress). A failed window rewinds the episode to its checkpoint and
-tries the next candidate; when every candidate failed, the cheapest is run again and kept
-(the last one tried is kept where it is, when it is the cheapest). A fall ends the episode
-only when no open window is left to retry.
+tries the next candidate. When every candidate failed, the leg step before is reopened once
+with its next candidate (the dead end may have begun there; its checkpoint is held until the
+next step is kept); failing that, the cheapest is run again and kept (the last one tried is
+kept where it is, when it is the cheapest). A fall ends the episode only when no open window
+is left to retry.
 
 The trajectory kept is one continuous episode under the env's seeded DART noise and pushes
 (restoring a checkpoint replays the same noise), so the candidates are judged on the noise
@@ -49,6 +51,7 @@ class _Window:
     x0: float
     index: int = 0
     final: bool = False
+    reopened: bool = False
     costs: list[float] = field(default_factory=list)
     stop_at: int = 0
     aborts0: int = 0
@@ -74,6 +77,7 @@ class LegStepSearch:
         self.roll = np.zeros(control.env.max_steps + 1)
         self.touch = np.zeros(control.env.max_steps + 1, dtype=bool)
         self.resume_window: _Window | None = None
+        self.parent: _Window | None = None  # the last window kept (its checkpoint held)
 
     # ------------------------------------------------------------------------- windows
     def start(self, expert: StairsExpert, options: list[StepPlan], leg: int,
@@ -128,6 +132,9 @@ class LegStepSearch:
         for w in self.windows:
             self.control.release(w.token)
         self.windows.clear()
+        if self.parent is not None:
+            self.control.release(self.parent.token)
+            self.parent = None
 
     def _judge(self, expert: StairsExpert, w: _Window, fell: bool) -> bool:
         """Judge window ``w``; keep it or rewind to it. Returns True when rewinding."""
@@ -150,6 +157,8 @@ class LegStepSearch:
         w.costs.append(cost)
         if w.index + 1 < len(w.options):
             w.index += 1
+        elif self._backtrack(w):
+            return True
         else:
             best = int(np.argmin(w.costs))
             if best == w.index:
@@ -160,8 +169,29 @@ class LegStepSearch:
         return True
 
     def _keep(self, w: _Window) -> None:
+        """Accept ``w``; its checkpoint stays as the parent the next window may go back to."""
+        self.windows.remove(w)
+        if self.parent is not None:
+            self.control.release(self.parent.token)
+        self.parent = w
+
+    def _backtrack(self, w: _Window) -> bool:
+        """Every candidate of ``w`` failed: reopen the leg step before it (once) with that
+        step's next candidate, since the dead end may have begun there. False when there is
+        none to try."""
+        parent = self.parent
+        if (parent is None or parent.final or parent.reopened
+                or parent.index + 1 >= len(parent.options)):
+            return False
         self.windows.remove(w)
         self.control.release(w.token)
+        parent.costs.append(min(w.costs))  # its kept candidate led here
+        parent.index += 1
+        parent.reopened = True
+        self.parent = None
+        self.windows.insert(0, parent)
+        self._rewind_to(parent)
+        return True
 
     def _rewind_to(self, w: _Window) -> None:
         for newer in self.windows[self.windows.index(w) + 1:]:
