@@ -336,9 +336,9 @@ def test_episode_search_backs_up_a_leg_step_when_every_candidate_fails(monkeypat
     from locodata.sim.episode_control import EpisodeRecorder, run_expert_episode
     from locodata.sim.experts import crawl_search
 
-    def run():
+    def run(**params):
         env = LocoEnv("go1", "stairs:0.17", command=(0.05, 0.0, 0.0), episode_seconds=60.0)
-        expert = make_expert("stairs", env.robot, env.terrain)
+        expert = make_expert("stairs", env.robot, env.terrain, **params)
         obs, info = env.reset(seed=39)
         expert.reset(env.robot, env.terrain, seed=39)
 
@@ -360,5 +360,6 @@ def test_episode_search_backs_up_a_leg_step_when_every_candidate_fails(monkeypat
 
     monkeypatch.setattr(crawl_search.LegStepSearch, "_backtrack", counted)
     assert run().termination == "time_limit" and any(backed_up)
-    monkeypatch.setattr(crawl_search.LegStepSearch, "_backtrack", lambda self, window: False)
-    assert run().termination == "fall"  # keeping the cheapest failed candidate: a fall (~55 s)
+    backed_up.clear()
+    # keeping the cheapest failed candidate instead: a fall (~55 s)
+    assert run(step_back=False).termination == "fall" and not any(backed_up)

@@ -43,6 +43,8 @@ class CrawlParams(PlannerSettings):
         episode_search: when the runner offers an episode control, check each leg step on the
             episode itself instead of by rollouts, going back when it fails
             (:mod:`~locodata.sim.experts.crawl_search`; needs ``predict``).
+        step_back: with ``episode_search``, when every candidate of a leg step fails,
+            reopen the leg step before it once with its next candidate.
         predict_steps: leg steps each rollout covers (the candidate step and the next).
         predict_seconds: longest rollout.
         predict_pitch: extra trunk pitch (deg) of the pitched-up alternatives.
@@ -71,6 +73,7 @@ class CrawlParams(PlannerSettings):
     restep_after: int = 2
     predict: bool = True
     episode_search: bool = True
+    step_back: bool = True
     predict_steps: int = 2
     predict_seconds: float = 5.0
     predict_pitch: tuple[float, ...] = (6.0,)

@@ -180,7 +180,7 @@ class LegStepSearch:
         step's next candidate, since the dead end may have begun there. False when there is
         none to try."""
         parent = self.parent
-        if (parent is None or parent.final or parent.reopened
+        if (not self.params.step_back or parent is None or parent.final or parent.reopened
                 or parent.index + 1 >= len(parent.options)):
             return False
         self.windows.remove(w)
