@@ -125,6 +125,10 @@ class LegStepSearch:
 
     def ending(self, expert: StairsExpert, termination: str | None) -> None:
         """The episode would end: a fall fails the oldest open window; otherwise all pass."""
+        env = self.control.env
+        observation, _ = env.observation()  # the last step, which no act has seen
+        self.roll[env.steps] = abs(float(observation["projected_gravity"][1]))
+        self.touch[env.steps] = self.contact.touching(env.data)
         if termination == "fall":
             for w in list(self.windows):  # oldest first; a window already final is kept
                 if self._judge(expert, w, fell=True):
