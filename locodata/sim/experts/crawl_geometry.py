@@ -238,15 +238,6 @@ class StairGeometry:
         return float(ahead[0]) if ahead.size else math.inf
 
 
-def window_ground(terrain: Terrain, x: np.ndarray, y: np.ndarray, half: float,
-                  samples: int = 7) -> np.ndarray:
-    """Mean ground height over ``[x − half, x + half]`` at each (x, y) (vectorised)."""
-    offsets = np.linspace(-half, half, samples)
-    xs = np.asarray(x, dtype=np.float64)[..., None] + offsets
-    ys = np.broadcast_to(np.asarray(y, dtype=np.float64)[..., None], xs.shape)
-    return terrain.ground_height(xs, ys).mean(-1)
-
-
 def max_ground_along(terrain: Terrain, start: np.ndarray, end: np.ndarray, pad: float,
                      samples: int = 12) -> float:
     """Highest ground under the segment start→end (xy), widened by ``pad`` in x."""
@@ -264,22 +255,3 @@ def _max_ground_along(code, tparams, hf, x0, y0, x1, y1, pad, samples):
         for dx in (0.0, pad, -pad):
             top = max(top, ground_height_at(code, tparams, hf, x + dx, y))
     return top
-
-
-def height_interval(hips: np.ndarray, feet: np.ndarray, lo: float, hi: float) -> tuple[float,
-                                                                                       float]:
-    """Range of a common vertical shift dz keeping every |hip + dz − foot| within [lo, hi].
-
-    Args:
-        hips: (n, 3) hip positions at dz = 0.
-        feet: (n, 3) foot positions.
-        lo, hi: distance bounds.
-
-    Returns:
-        (dz_min, dz_max); dz_min > dz_max when no shift satisfies every leg.
-    """
-    d = hips - feet
-    horiz2 = d[:, 0] ** 2 + d[:, 1] ** 2
-    top = np.sqrt(np.maximum(hi * hi - horiz2, 0.0)) - d[:, 2]
-    bottom = np.sqrt(np.maximum(lo * lo - horiz2, 0.0)) - d[:, 2]
-    return float(np.max(bottom)), float(np.min(top))

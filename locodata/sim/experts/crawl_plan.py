@@ -41,13 +41,11 @@ from locodata.sim.experts.crawl_clearance import (
 )
 from locodata.sim.experts.crawl_geometry import (
     StairGeometry,
-    height_interval,
     max_ground_along,
     project_into_triangle,
     triangle_margin,
-    window_ground,
 )
-from locodata.sim.experts.crawl_pose_kernel import rule_candidate, rule_pose
+from locodata.sim.experts.crawl_pose_kernel import nominal_pose, rule_candidate, rule_pose
 from locodata.sim.terrains import Terrain
 
 _DEBUG = bool(os.environ.get("CRAWL_DEBUG"))
@@ -238,31 +236,15 @@ class CrawlPlanner:
                 out += [min(max(nominal, a), b), a, b][: self.s.gap_choices]
         return out
 
-    def terrain_pitch(self, base_xy: np.ndarray, heading: float) -> float:
-        """Nose-up slope between ground windows under the front and rear hips."""
-        if self.terrain.kind == "flat":
-            return 0.0
-        c, s = math.cos(heading), math.sin(heading)
-        front, rear = float(self.hip[:2, 0].mean()), float(self.hip[2:, 0].mean())
-        xs = base_xy[0] + c * np.array([front, rear])
-        ys = base_xy[1] + s * np.array([front, rear])
-        g = window_ground(self.terrain, xs, ys, 0.5 * self.s.pitch_window)
-        return self.s.pitch_fraction * math.atan2(float(g[0] - g[1]), front - rear)
-
     def _nominal_pose(self, base_xy: np.ndarray, feet: np.ndarray,
                       heading: float) -> tuple[float, float]:
         """(pitch, height): the terrain slope, and ``height_factor · h0`` above the feet's
-        mean height carried along that slope to the trunk's position."""
-        h = np.array([math.cos(heading), math.sin(heading)])
-        pitch = self.terrain_pitch(base_xy, heading)
-        w = self.s.pitch_from_feet
-        if w > 0.0:
-            rise = float(feet[:2, 2].mean() - feet[2:, 2].mean())
-            spacing = float(self.hip[:2, 0].mean() - self.hip[2:, 0].mean())
-            pitch = (1.0 - w) * pitch + w * math.atan2(rise, spacing)
-        behind = float((base_xy - feet[:, :2].mean(0)) @ h)
-        z = float(feet[:, 2].mean()) + self.s.height_factor * self.h0 + math.tan(pitch) * behind
-        return pitch, z
+        mean height carried along that slope to the trunk's position
+        (:func:`~locodata.sim.experts.crawl_pose_kernel.nominal_pose`)."""
+        s = self.s
+        return nominal_pose(*self.terrain.kernel_args(), self.hip, float(base_xy[0]),
+                            float(base_xy[1]), feet, heading, s.pitch_window, s.pitch_fraction,
+                            s.pitch_from_feet, s.height_factor * self.h0)
 
     def _rule_pose(self, centre: np.ndarray, after: np.ndarray, current: np.ndarray, leg: int,
                    support: np.ndarray, com_offset: np.ndarray,
@@ -281,13 +263,6 @@ class CrawlPlanner:
                   s.height_factor * self.h0, *self.model.reach, out)
         self._backoff = float(out[4])
         return out[:2].copy(), float(out[2]), float(out[3])
-
-    def _reach_interval(self, base_xy: np.ndarray, z: float, pitch: float, heading: float,
-                        feet: np.ndarray, legs: np.ndarray) -> tuple[float, float]:
-        """Range of vertical shifts keeping every hip-foot distance within reach."""
-        rot = yaw_pitch_matrices(heading, np.array([pitch]))[0]
-        hips = np.array([base_xy[0], base_xy[1], z]) + self.model.thigh_body[legs] @ rot.T
-        return height_interval(hips, feet, *self.model.reach)
 
     # ------------------------------------------------------------------------------ plan
     def plan(self, anchors: np.ndarray, leg: int, heading: float, base_now: np.ndarray,

@@ -14,6 +14,7 @@ import numpy as np
 
 from locodata.sim.experts.crawl_clearance import pose_gaps
 from locodata.sim.experts.crawl_geometry import project_into_triangle_into
+from locodata.sim.experts.crawl_kernels import yaw_pitch
 from locodata.sim.kernels import ground_height_at, njit
 
 PITCH_WINDOW_SAMPLES = 7
@@ -146,15 +147,12 @@ def rule_candidate(code, tparams, hf, thigh_body, com, com_offset, z, pitch, hea
     each foot lies more than ``max_ahead`` ahead of its hip along the heading.
     """
     c, s = math.cos(heading), math.sin(heading)
-    cp, sp = math.cos(pitch), math.sin(pitch)
     base = np.empty((1, 3))
     base[0, 0] = com[0] - com_offset[0]
     base[0, 1] = com[1] - com_offset[1]
     base[0, 2] = z
-    rot = np.zeros((1, 3, 3))
-    rot[0, 0, 0], rot[0, 0, 1], rot[0, 0, 2] = c * cp, -s, -c * sp
-    rot[0, 1, 0], rot[0, 1, 1], rot[0, 1, 2] = s * cp, c, -s * sp
-    rot[0, 2, 0], rot[0, 2, 2] = sp, cp
+    rot = np.empty((1, 3, 3))
+    yaw_pitch(heading, pitch, rot[0])
     n = 4 + path.shape[0] - 1
     feet = np.empty((n, 3))
     legs = np.empty(n, np.int64)
