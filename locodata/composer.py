@@ -412,12 +412,13 @@ def _plan(chosen: list[dict[str, Any]], pools: list[_Pool]
 def _write_view(tmp: Path, rows: list[dict[str, Any]], shards: list[ShardInfo],
                 features: dict[str, FeatureSpec], robots: dict[str, RobotSpec],
                 meta: dict[str, Any]) -> None:
-    from locodata.io import EPISODES_NAME, table_to_parquet_bytes
+    from locodata.dataset_files import parquet_bytes
+    from locodata.io import EPISODES_NAME
     from locodata.models import Counts, FileInfo, Manifest
     from locodata.writer import finalize, write_manifest
 
     table = episode_rows_to_table(rows)
-    data = table_to_parquet_bytes(table)
+    data = parquet_bytes(table)
     (tmp / EPISODES_NAME).write_bytes(data)
     manifest = Manifest(
         name=meta["name"], description=meta["description"], license=meta["license"],

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import os
 import shutil
@@ -12,9 +11,6 @@ import sys
 import tempfile
 from pathlib import Path, PurePosixPath
 from typing import Any, Literal
-
-import pyarrow as pa
-import pyarrow.parquet as pq
 
 from locodata.errors import FormatError, LocoDataError, StorageError
 
@@ -96,12 +92,6 @@ def atomic_write_json(path: str | Path, obj: Any) -> bytes:
     data = (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode()
     atomic_write_bytes(path, data)
     return data
-
-
-def table_to_parquet_bytes(table: pa.Table, *, compression: str = "zstd") -> bytes:
-    sink = io.BytesIO()
-    pq.write_table(table, sink, compression=compression, row_group_size=max(1, len(table)))
-    return sink.getvalue()
 
 
 #: Most values a YAML file may expand to (aliases let a tiny file expand exponentially).

@@ -95,7 +95,11 @@ def compute_stats(ds: Dataset) -> dict[str, Any]:
     total = int(lengths.sum())
     widths = {n: ds.features[n].width for n in float_feats}
     glob = {n: _Acc(widths[n], total) for n in float_feats}
-    per = {r: {n: _Acc(widths[n], per_robot_frames[r]) for n in float_feats} for r in robots}
+    if len(robots) == 1:  # one robot: its statistics are the global ones, computed once
+        per = {robots[0]: glob}
+    else:
+        per = {r: {n: _Acc(widths[n], per_robot_frames[r]) for n in float_feats}
+               for r in robots}
     derived_names = ["joint_pos_rel"] if "joint_pos" in float_feats else []
     glob_derived = (
         {"joint_pos_rel": _Acc(widths.get("joint_pos", 12), total)} if derived_names else {}
@@ -113,7 +117,8 @@ def compute_stats(ds: Dataset) -> dict[str, Any]:
             spec = ds.robots[rid]
             for n in float_feats:
                 glob[n].add(cols[n][sl])
-                per[rid][n].add(cols[n][sl])
+                if per[rid] is not glob:
+                    per[rid][n].add(cols[n][sl])
             if derived_names:
                 rel = cols["joint_pos"][sl] - np.asarray(spec.default_joint_pos, np.float32)
                 glob_derived["joint_pos_rel"].add(rel)

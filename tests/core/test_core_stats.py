@@ -73,3 +73,21 @@ def test_layout_normalization_is_global_only(pool):
     np.testing.assert_allclose(std, [1e-6, 1.0, 1e-6])  # floored, never a division by zero
     with pytest.raises(SelectionError, match="no entry for layout term 'base_lin_vel'"):
         stats_module.layout_normalization(Layout("v", (Term("base_lin_vel"),)), st)
+
+
+def test_single_robot_per_robot_entry_equals_global(tmp_path):
+    from core_helpers import episode_arrays
+
+    root = tmp_path / "one"
+    with locodata.DatasetWriter(root, robots=["go1"]) as w:
+        for i in range(3):
+            w.begin_episode(robot_id="go1", terrain="flat", seed=i)
+            w.add_steps(**episode_arrays(i, 30 + i))
+            w.end_episode(success=True)
+    ds = locodata.open(root)
+    st = ds.stats
+    assert list(st["per_robot"]) == ["go1"]
+    assert st["per_robot"]["go1"] == st["global"]
+    x = frames_of(ds, "joint_vel")
+    np.testing.assert_allclose(st["per_robot"]["go1"]["joint_vel"]["std"], x.std(0),
+                               rtol=1e-5, atol=1e-6)

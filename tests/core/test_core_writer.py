@@ -230,3 +230,26 @@ def test_many_commits_stay_compact(tmp_path, monkeypatch):
         np.testing.assert_array_equal(ds.episode(i)["joint_pos"],
                                       episode_arrays(i, 3 + i)["joint_pos"])
     assert locodata.validate(root) == []
+
+
+def test_float_columns_are_written_without_dictionary_pages(tmp_path):
+    import pyarrow.parquet as pq
+
+    root = tmp_path / "ds"
+    with locodata.DatasetWriter(root, robots=["go1"]) as w:
+        for i in range(2):
+            begin(w, seed=i)
+            w.add_steps(**episode_arrays(i, 40))
+            w.end_episode(success=True)
+    shard = pq.ParquetFile(next((root / "data").glob("shard-*.parquet")))
+    row_group = shard.metadata.row_group(0)
+    encodings = {row_group.column(c).path_in_schema: row_group.column(c).encodings
+                 for c in range(row_group.num_columns)}
+    floats = [p for p in encodings if p.startswith(("joint_pos", "action"))]
+    assert floats and all("RLE_DICTIONARY" not in encodings[p]
+                          and "PLAIN_DICTIONARY" not in encodings[p] for p in floats)
+    assert any("DICTIONARY" in e for e in encodings["episode_index"])
+    episodes = pq.ParquetFile(root / "episodes.parquet").metadata.row_group(0)
+    robot_column = next(episodes.column(c) for c in range(episodes.num_columns)
+                        if episodes.column(c).path_in_schema == "robot_id")
+    assert any("DICTIONARY" in e for e in robot_column.encodings)
