@@ -363,3 +363,42 @@ def test_episode_search_backs_up_a_leg_step_when_every_candidate_fails(monkeypat
     backed_up.clear()
     # keeping the cheapest failed candidate instead: a fall (~55 s)
     assert run(step_back=False).termination == "fall" and not any(backed_up)
+
+
+def test_compiled_tick_gives_the_python_phase_machine_s_actions(monkeypatch):
+    """Ordinary steps run in one compiled call (sense, phase check, action); the episode is
+    the one the Python phase machine gives, bit for bit, and most steps take the fast path."""
+    from locodata.sim.experts.stairs import StairsExpert
+
+    def run(use_frame: bool):
+        env = LocoEnv("go1", "stairs:0.17", command=(0.05, 0.0, 0.0), episode_seconds=12.0,
+                      action_noise=0.02)
+        expert = make_expert("stairs", env.robot, env.terrain, predict=False)
+        obs, info = env.reset(seed=4)
+        expert.reset(env.robot, env.terrain, seed=4)
+        ticks = []
+        original = StairsExpert._tick
+
+        def counted(self, frame):
+            done = original(self, frame)
+            ticks.append(done)
+            return done
+
+        monkeypatch.setattr(StairsExpert, "_tick", counted)
+        actions = []
+        done = False
+        while not done:
+            priv = info["privileged"]
+            if not use_frame:  # the dictionary path: Python senses and runs every phase check
+                priv = {k: v for k, v in priv.items() if k != "frame"}
+            actions.append(expert.act(obs, priv))
+            obs, _, terminated, truncated, info = env.step(actions[-1])
+            done = terminated or truncated
+        return np.array(actions), ticks, expert
+
+    fast, ticks, expert = run(True)
+    slow, no_ticks, _ = run(False)
+    assert not no_ticks and len(ticks) == len(fast) - 1
+    assert expert.plans_made >= 4  # several leg steps: every phase was crossed
+    np.testing.assert_array_equal(fast, slow)
+    assert 0.8 < np.mean(ticks) < 1.0

@@ -60,6 +60,7 @@ import numpy as np
 
 from locodata.models import RobotSpec
 from locodata.sim.experts import crawl_kernels as K
+from locodata.sim.experts import crawl_tick as T
 from locodata.sim.experts import register_expert
 from locodata.sim.experts.base import Expert
 from locodata.sim.experts.crawl_geometry import (
@@ -86,6 +87,8 @@ if TYPE_CHECKING:
 #: Leg order of the crawl (indices into FL, FR, RL, RR).
 CRAWL_ORDER = (2, 0, 3, 1)
 SHIFT, SETTLE, SWING, LOAD = "shift", "settle", "swing", "load"
+_PHASE_CODE = {"": T.P_NONE, SHIFT: T.P_SHIFT, SETTLE: T.P_SETTLE, SWING: T.P_SWING,
+               LOAD: T.P_LOAD}
 
 
 class StairsExpert(Expert):
@@ -146,7 +149,15 @@ class StairsExpert(Expert):
         self.k = int(rng.integers(0, 4))
         self.t = 0.0
         self.phase = ""
+        self.phase_t0 = 0.0
         self.in_swing = np.zeros(4, dtype=bool)
+        self._stance = np.ones(4, dtype=bool)
+        self.swing_times, self.swing_points = self._no_swing
+        self._sensed = np.zeros(T.N_SENSED)
+        self._bind_sensed()
+        self._tick_constants = T.tick_constants(
+            self.legs, self.kp, self.q_default, self._mass_weights, self.inertia,
+            self.inv_scale, self.mass, self.radius, self.touch_force, self.loaded_force, p, 0.5)
         self.swing_leg = CRAWL_ORDER[self.k]
         self.com_correction = np.zeros(2)
         self.plans_made = 0
@@ -178,14 +189,43 @@ class StairsExpert(Expert):
                 w = search.resume_window
                 self.apply_plan(search.resume(self), w.leg, w.com_now, w.pitch_now)
                 return self._command()
-            self._sense(observation, privileged)
+            self._last = (observation, privileged)  # the search reads the trunk position
             search.observe(self, observation)
             if search.control.pending:
                 return self._action.copy()  # discarded: the runner rewinds first
+        frame = privileged.get("frame")
+        if frame is not None and self._initialized:
+            self._last = (observation, privileged)
+            if self._tick(frame):  # an ordinary step, done in one compiled call
+                self.t += CONTROL_DT
+                return self._action.copy()
         else:
             self._sense(observation, privileged)
         self._advance(CONTROL_DT)
         return self._command()
+
+    def _tick(self, frame: np.ndarray) -> bool:
+        """Sense ``frame``; when the phase machine has nothing to do, also write the action
+        (:func:`~locodata.sim.experts.crawl_tick.crawl_tick`)."""
+        return T.crawl_tick(frame, self._tick_constants, self._sensed, self._q_des, self._stance,
+                            self.in_swing, self.com_correction, self.ref_vel, self.anchor,
+                            self.shift, self.ref_pos, self.swing_times, self.swing_points,
+                            self.foothold, self._action, self.t, _PHASE_CODE[self.phase],
+                            self.phase_t0, self.swing_leg, self.repeat, self.retries, self.yaw,
+                            self.ref_pitch, CONTROL_DT)
+
+    def _bind_sensed(self) -> None:
+        """The sensed-state attributes as views of ``_sensed`` (offsets ``crawl_tick.S_*``)."""
+        s = self._sensed
+        self._q = s[T.S_Q:T.S_Q + 12].reshape(4, 3)
+        self._base = s[T.S_BASE:T.S_BASE + 3]
+        self._feet = s[T.S_FEET:T.S_FEET + 12].reshape(4, 3)
+        self._force = s[T.S_FORCE:T.S_FORCE + 4]
+        self._rot = s[T.S_ROT:T.S_ROT + 9].reshape(3, 3)
+        self._v = s[T.S_V:T.S_V + 3]
+        self._omega = s[T.S_OMEGA:T.S_OMEGA + 3]
+        self._com = s[T.S_COM:T.S_COM + 3]
+        self._com_offset = s[T.S_COM_OFFSET:T.S_COM_OFFSET + 3]
 
     def bind_episode(self, control: EpisodeControl | None) -> bool:
         p = self.params
@@ -204,9 +244,6 @@ class StairsExpert(Expert):
         """Read the state (and plan the first step on the first call)."""
         self._last = (observation, privileged)
         if not self._initialized:
-            (self._q, self._base, self._feet, self._force, self._rot, self._v, self._omega,
-             self._com, self._com_offset) = (np.empty(shape) for shape in
-                                             ((4, 3), 3, (4, 3), 4, (3, 3), 3, 3, 3, 3))
             self._q_des = np.asarray(observation["joint_pos"], np.float64).reshape(4, 3).copy()
         lg = self.legs
         frame = privileged.get("frame")
@@ -227,7 +264,7 @@ class StairsExpert(Expert):
         if not self._initialized:
             self._initialize(self._base, self._rot, self._feet)
         # the stance force feed-forward uses the legs in stance when the step began
-        self._stance = ~self.in_swing
+        np.logical_not(self.in_swing, out=self._stance)
 
     def _command(self) -> np.ndarray:
         """The action of this control step from the current phase and references."""
@@ -255,6 +292,7 @@ class StairsExpert(Expert):
         for key, value in self.__dict__.items():
             if isinstance(value, np.ndarray):
                 setattr(other, key, value.copy())
+        other._bind_sensed()  # views of the copied buffer, not copies of its views
         other.predictor = None
         other._search = None
         return other
