@@ -69,7 +69,13 @@ def _done_tasks(out: Path, config: CollectConfig) -> int:
     if stored is None:
         raise CollectError(f"{out}: not a dataset written by locodata collect; cannot resume")
     wanted = config.fingerprint()
-    stored = stored_as_today(stored, config)
+    extras = [json.loads(e) for e in ds.episodes["extra"].to_pylist()]
+    ran: dict[str, dict[str, Any]] = {}
+    for robot, terrain, extra in zip(ds.robot_ids.tolist(), ds.episodes["terrain"].to_pylist(),
+                                     extras, strict=True):
+        if "expert_params" in extra:
+            ran.setdefault(robot, {})[terrain] = extra["expert_params"]
+    stored = stored_as_today(stored, config, ran)
     # runs stored before per-expert noise defaults have no noise_by_terrain: their one
     # explicit noise applied to every task, so matching "noise" matches it
     diff = [k for k in wanted if stored.get(k) != wanted[k]
@@ -79,7 +85,7 @@ def _done_tasks(out: Path, config: CollectConfig) -> int:
             f"{out}: --resume with different parameters ({', '.join(diff)}) than the stored"
             f" run{mismatch_hint(diff, stored)}", diff
         )
-    tasks = [json.loads(e).get("task", -1) for e in ds.episodes["extra"].to_pylist()]
+    tasks = [extra.get("task", -1) for extra in extras]
     return max(tasks, default=-1) + 1
 
 

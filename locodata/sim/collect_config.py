@@ -9,6 +9,7 @@ Example:
 
 from __future__ import annotations
 
+import json
 import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -48,6 +49,7 @@ class CellPlan:
     mode: str  # the expert's mode on this terrain ("" for none)
     noise: float  # the DART sigma of its episodes
     command: tuple[float, float]  # the forward commands it is given and records (lo, hi)
+    params: str = "{}"  # the expert's ``describe()`` as canonical JSON (episodes record it)
 
 
 @dataclass(frozen=True)
@@ -113,6 +115,7 @@ class CollectConfig:
             "experts": self.by_cell(lambda c: c.expert),
             "expert_modes": self.by_cell(lambda c: c.mode),
             "commands": self.by_cell(lambda c: list(c.command)),
+            "expert_params": self.by_cell(lambda c: json.loads(c.params)),
         }
 
     def by_cell(self, value: Callable[[CellPlan], Any]) -> dict[str, dict[str, Any]]:
@@ -133,6 +136,11 @@ class EpisodeTask:
     number: int
     seed: int
 
+
+
+def canonical_params(params: dict[str, Any]) -> str:
+    """An expert's ``describe()`` as the JSON a manifest stores and a resume compares."""
+    return json.dumps(params, sort_keys=True)
 
 
 def episode_seed(seed: int, robot_id: str, terrain: str, number: int) -> int:
@@ -228,7 +236,7 @@ def make_config(
                 robot=robot.id, terrain=name, expert=agent.name,
                 mode=str(getattr(agent, "mode", "")),
                 noise=float(noise) if noise is not None else float(agent.default_noise),
-                command=(lo, hi)))
+                command=(lo, hi), params=canonical_params(agent.describe())))
     return CollectConfig(
         robots=tuple(specs), terrains=tuple(names), episodes=int(episodes),
         seconds=float(seconds), expert=expert, seed=int(seed),

@@ -27,11 +27,19 @@ HINTS = {
                     " on ramps of 10° or more too; use a new --out",
     "commands": "the command some cell's expert is given differs: the stair crawl now gets and"
                 " records 0.05 m/s, the speed it walks at; use a new --out",
+    "expert_params": "the parameters of some cell's expert differ from those its stored"
+                     " episodes ran with (the stair crawl, for one, now checks each leg step"
+                     " on the episode itself: `episode_search`); use a new --out",
 }
 
 
-def stored_as_today(stored: dict[str, Any], config: Any) -> dict[str, Any]:
-    """``stored`` with the fields older releases did not store filled as they behaved."""
+def stored_as_today(stored: dict[str, Any], config: Any,
+                    episode_params: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
+    """``stored`` with the fields older releases did not store filled as they behaved.
+
+    ``episode_params`` (``{robot: {terrain: expert params}}``, from the stored episodes' own
+    record) fills ``expert_params``; a cell with no stored episode takes the config's.
+    """
     out = dict(stored)
     if "experts" not in out:  # before ``auto`` chose per robot: per terrain alone
         out["experts"] = _terrain_only_experts(out, config)
@@ -39,6 +47,12 @@ def stored_as_today(stored: dict[str, Any], config: Any) -> dict[str, Any]:
         out["expert_modes"] = _stairs_only_modes(out["experts"])
     if "commands" not in out:  # before per-cell commands: only the stairs mode clamped
         out["commands"] = _stairs_mode_commands(out)
+    if "expert_params" not in out and config is not None:
+        wanted = config.fingerprint()["expert_params"]
+        ran = episode_params or {}
+        out["expert_params"] = {robot: {terrain: ran.get(robot, {}).get(terrain, params)
+                                        for terrain, params in cells.items()}
+                                for robot, cells in wanted.items()}
     return out
 
 
@@ -46,7 +60,7 @@ def mismatch_hint(diff: list[str], stored: dict[str, Any]) -> str:
     """`` (why)`` for the first differing field with a known reason, else ``""``."""
     if "noise" in diff and stored.get("noise") is not None:
         return f" (the stored run used --noise {stored['noise']:g})"
-    for key in ("experts", "noise_by_terrain", "expert_modes", "commands"):
+    for key in ("experts", "noise_by_terrain", "expert_modes", "commands", "expert_params"):
         if key in diff:
             return f" ({HINTS[key]})"
     return ""

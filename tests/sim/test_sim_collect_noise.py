@@ -226,3 +226,37 @@ def test_the_crawl_records_the_speed_it_walks_at_and_old_crawl_runs_do_not_resum
         collect(out, **args, resume=True)
     out, args = runs["b2"]  # the trot's stairs mode clamped before too: the old run resumes
     assert collect(out, **args, resume=True).skipped == 1
+
+
+def test_a_run_whose_episodes_ran_other_expert_params_does_not_resume(tmp_path, monkeypatch):
+    """The fingerprint holds each cell's expert parameters; runs stored before it did are
+    compared with what their episodes recorded (a session-8 crawl had no episode search)."""
+    from locodata.sim.experts.stairs import StairsExpert
+
+    args = dict(robots="go1", terrains="stairs:0.17", episodes=2, seconds=0.5, seed=1)
+    config = make_config(**args)
+    assert config.fingerprint()["expert_params"]["go1"]["stairs:0.17"]["episode_search"] is True
+    same = tmp_path / "same"
+    stored_as_before(same, monkeypatch, without("expert_params"), **args)
+    assert "expert_params" not in locodata.open(same).manifest.extra["collect"]
+    assert collect(same, **args, resume=True).skipped == 1
+    older = tmp_path / "older"
+    describe = StairsExpert.describe
+
+    def describe_as_before(self):
+        return {k: v for k, v in describe(self).items() if k not in ("episode_search",
+                                                                      "step_back")}
+
+    with monkeypatch.context() as patch:
+        patch.setattr(StairsExpert, "describe", describe_as_before)
+        stored_as_before(older, monkeypatch, without("expert_params"), **args)
+    with pytest.raises(locodata.LocoDataError, match=r"expert_params.*episode_search"):
+        collect(older, **args, resume=True)
+    new = tmp_path / "new"  # a run stored today keeps its parameters in the fingerprint
+    stored_as_before(new, monkeypatch, lambda params: params, **args)
+    assert locodata.open(new).manifest.extra["collect"]["expert_params"] == \
+        config.fingerprint()["expert_params"]
+    with monkeypatch.context() as patch:
+        patch.setattr(StairsExpert, "describe", describe_as_before)
+        with pytest.raises(locodata.LocoDataError, match=r"expert_params"):
+            collect(new, **args, resume=True)
