@@ -8,10 +8,11 @@ trot's stairs mode inside its measured envelope, the ``stairs`` crawl elsewhere;
 Success = all four feet on the top landing (all 8 steps climbed, or the slope's far end)
 with no fall within ``--seconds``. Every finished episode is appended to a JSONL file, so a
 long run can be stopped and continued with the same command (``--resume`` is the default;
-``--fresh`` starts over). The baseline measured in the same run is the flat-ground trot
-(``trot`` with its stairs mode off) on the same cells, stairs and slopes (fewer seeds,
-``--baseline-seeds``), and raw ``mj_step`` on the same model for the cost. The final line is
-a JSON object.
+``--fresh`` starts over; a record is reused only under the same configuration key, which
+hashes the expert's parameters and the code of ``locodata/sim``, the robots and terrains).
+The baseline measured in the same run is the flat-ground trot (``trot`` with its stairs mode
+off) on the same cells, stairs and slopes (fewer seeds, ``--baseline-seeds``), and raw
+``mj_step`` on the same model for the cost. The final line is a JSON object.
 
 Usage:
     python benchmarks/experts_stairs.py                      # training robots, 13/17 cm, 20 seeds
@@ -115,6 +116,19 @@ def physics_cost(robot: str, terrain: str, steps: int = 400) -> float:
     return 1e6 * (time.perf_counter() - t0) / steps
 
 
+def _code_hash() -> str:
+    """A hash of the code an episode runs (``locodata/sim``, robots, terrain specs): a change
+    of behaviour that no parameter names still makes a new configuration."""
+    root = Path(__file__).resolve().parent.parent / "locodata"
+    files = sorted([*root.joinpath("sim").rglob("*.py"), root / "robots.py", root / "terrain.py",
+                    root / "models.py"])
+    digest = hashlib.sha1()
+    for path in files:
+        digest.update(str(path.relative_to(root)).encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:12]
+
+
 def _config_key(expert: str, params: dict[str, Any], seconds: float, noise: float,
                 command: float = 0.2) -> str:
     config = {"expert": expert, "params": params, "seconds": seconds, "noise": noise}
@@ -136,6 +150,7 @@ def _config_key(expert: str, params: dict[str, Any], seconds: float, noise: floa
                                   trot_stairs.SHORT_LEG_LENGTH, trot_stairs.MAX_STEP_PER_SHORT_LEG]
     if command != 0.2:
         config["command"] = command
+    config["code"] = _code_hash()
     blob = json.dumps(config, sort_keys=True)
     return hashlib.sha1(blob.encode()).hexdigest()[:10]
 
