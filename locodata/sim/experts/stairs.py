@@ -38,8 +38,9 @@ cheaper per call).
 
 Stance is kinematic (fixed world anchors by IK from the body reference) plus the ``-Jᵀf``
 feed-forward of least-squares foot forces for gravity and damping
-(:mod:`~locodata.sim.experts.crawl_stance`). The per-step work is one numba kernel
-(:mod:`~locodata.sim.experts.crawl_kernels`); the planner runs once per leg step.
+(:mod:`~locodata.sim.experts.crawl_stance`). An ordinary control step (no phase change) is
+one compiled call (:mod:`~locodata.sim.experts.crawl_tick`: sense, phase check, action); the
+Python phase machine runs where the phase changes, and the planner once per leg step.
 
 Example:
     >>> from locodata.sim import LocoEnv, make_expert
