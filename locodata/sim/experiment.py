@@ -57,10 +57,11 @@ class Scale:
     # neither tolerates the flat pool's 0.2 on every robot
     stair_noise: float | None = None
     flat_command_vx: float | str = 1.0  # or "LO:HI", drawn per episode
-    # the stair crawl ignores the command (≈0.05 m/s) and the trot's stairs mode follows it
-    # (0.1–0.5 m/s, `auto` picks per robot); a slow stair command lets the student tell stair
-    # data from flat walking by the command alone
-    stair_command_vx: float = 0.1
+    # the stair crawl ignores the command (it gets and records its 0.05 m/s) and the trot's
+    # stairs mode follows it (0.1–0.5 m/s, `auto` picks per robot); 0.3 m/s is where the trot
+    # climbs best (160/160 on the training robots at 13 and 17 cm; at 0.1 m/s Go1's 13 cm cell
+    # drops to 12/20 under DART noise 0.2), and it stays well below the flat data's commands
+    stair_command_vx: float = 0.3
     command_from_data: bool = True
     eval_robots: str = "go1,stoch5,b1,b2,aliengo,stoch3"
     eval_terrains: str = "stairs:0.13,stairs:0.17,stairs:0.21,stairs:0.25,stairs:0.29,flat"
@@ -75,14 +76,14 @@ SCALES: dict[str, Scale] = {
     # the data: the policy ignores it)
     "demo": Scale("demo", flat_episodes=6, flat_seconds=20.0, flat_command_vx="0.8:1.2",
                   stair_episodes=4,
-                  stair_seconds=90.0, train_steps=100, train_batch=64, warmup=10,
+                  stair_seconds=120.0, train_steps=100, train_batch=64, warmup=10,
                   model={"emb_dim": 32, "gru_hidden": 32, "mlp_hidden": 128}, window=50,
                   stair_heights=(0.13,),
                   eval_robots="go1,stoch3,aliengo,b1,a1",
                   eval_terrains="flat,slope:25,stairs:0.13", eval_batch=4),
     "small": Scale("small", flat_episodes=8, flat_seconds=60.0, flat_command_vx="0.8:1.2",
                    stair_episodes=4,
-                   stair_seconds=90.0, train_steps=150, train_batch=64, warmup=15,
+                   stair_seconds=120.0, train_steps=150, train_batch=64, warmup=15,
                    model={"emb_dim": 32, "gru_hidden": 32, "mlp_hidden": 128}, window=50),
     "paper": Scale("paper", flat_episodes=100, flat_seconds=60.0, stair_episodes=50,
                    stair_seconds=120.0, train_steps=2000, train_batch=400, warmup=50,

@@ -80,6 +80,9 @@ def comparison_markdown(outcomes: list[Any], shared: Any, scale: Any,
     ]
     if command:
         lines.append(f"Command: `{command}`")
+    from locodata.sim.experts.stairs import StairsExpert
+
+    crawl_vx = StairsExpert.command_range[0]
     lines += [
         "",
         f"Data per robot × skill: {scale.flat_episodes} flat episodes of ≤{scale.flat_seconds:g} s"
@@ -88,7 +91,8 @@ def comparison_markdown(outcomes: list[Any], shared: Any, scale: Any,
         f" {scale.stair_episodes} stair episodes per height"
         f" ({', '.join(f'{h:g}' for h in scale.stair_heights)} m) of ≤{scale.stair_seconds:g} s"
         f" (`auto`: the trot's stairs mode or the crawl per robot, recorded command"
-        f" {command_text(scale.stair_command_vx)} m/s, DART noise"
+        f" {command_text(scale.stair_command_vx)} m/s, the crawl its own {crawl_vx:g} m/s,"
+        f" DART noise"
         f" {noise_text(scale.stair_noise)})."
         f" Training: {scale.train_steps} epochs of ≤"
         f"{scale.train_batch} episodes, warm-up {scale.warmup}, window {scale.window},"
