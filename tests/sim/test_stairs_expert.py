@@ -336,11 +336,11 @@ def test_episode_search_backs_up_a_leg_step_when_every_candidate_fails(monkeypat
     from locodata.sim.episode_control import EpisodeRecorder, run_expert_episode
     from locodata.sim.experts import crawl_search
 
-    def run(**params):
-        env = LocoEnv("go1", "stairs:0.17", command=(0.05, 0.0, 0.0), episode_seconds=60.0)
+    def run(seed=39, seconds=60.0, **params):
+        env = LocoEnv("go1", "stairs:0.17", command=(0.05, 0.0, 0.0), episode_seconds=seconds)
         expert = make_expert("stairs", env.robot, env.terrain, **params)
-        obs, info = env.reset(seed=39)
-        expert.reset(env.robot, env.terrain, seed=39)
+        obs, info = env.reset(seed=seed)
+        expert.reset(env.robot, env.terrain, seed=seed)
 
         class Step(EpisodeRecorder):
             def step(self, action):
@@ -363,6 +363,11 @@ def test_episode_search_backs_up_a_leg_step_when_every_candidate_fails(monkeypat
     backed_up.clear()
     # keeping the cheapest failed candidate instead: a fall (~55 s)
     assert run(step_back=False).termination == "fall" and not any(backed_up)
+    # seed 33: once back is not enough (a fall at ~18 s); a leg step reopened twice climbs
+    assert run(seed=33, seconds=30.0).termination == "fall"
+    backed_up.clear()
+    assert run(seed=33, seconds=30.0, step_back=2).termination == "time_limit"
+    assert sum(backed_up) >= 2
 
 
 def test_compiled_tick_gives_the_python_phase_machine_s_actions(monkeypatch):

@@ -44,7 +44,8 @@ class CrawlParams(PlannerSettings):
             episode itself instead of by rollouts, going back when it fails
             (:mod:`~locodata.sim.experts.crawl_search`; needs ``predict``).
         step_back: with ``episode_search``, when every candidate of a leg step fails,
-            reopen the leg step before it once with its next candidate.
+            reopen the leg step before it with its next candidate, at most this many times
+            per leg step (``True``: 1; ``False``: 0, keep the cheapest failed candidate).
         predict_steps: leg steps each rollout covers (the candidate step and the next).
         predict_seconds: longest rollout.
         predict_pitch: extra trunk pitch (deg) of the pitched-up alternatives.
@@ -73,7 +74,7 @@ class CrawlParams(PlannerSettings):
     restep_after: int = 2
     predict: bool = True
     episode_search: bool = True
-    step_back: bool = True
+    step_back: int = 1
     predict_steps: int = 2
     predict_seconds: float = 5.0
     predict_pitch: tuple[float, ...] = (6.0,)

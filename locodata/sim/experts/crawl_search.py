@@ -9,10 +9,11 @@ same check on the real episode instead: at each leg step it sets a checkpoint an
 nominal step run; the window closes when the expert plans the step after next (or after
 ``predict_seconds``), and it is judged as a rollout would be (no fall, no aborted swing, roll
 under 10°, forward progress). A failed window rewinds the episode to its checkpoint and
-tries the next candidate. When every candidate failed, the leg step before is reopened once
+tries the next candidate. When every candidate failed, the leg step before is reopened
 with its next candidate (the dead end may have begun there; its checkpoint is held until the
-next step is kept); failing that, the cheapest is run again and kept (the last one tried is
-kept where it is, when it is the cheapest). A fall ends the episode only when no open window
+next step is kept), at most ``step_back`` times per leg step (default once); failing that,
+the cheapest is run again and kept (the last one tried is kept where it is, when it is the
+cheapest). A fall ends the episode only when no open window
 is left to retry.
 
 The trajectory kept is one continuous episode under the env's seeded DART noise and pushes
@@ -51,7 +52,7 @@ class _Window:
     x0: float
     index: int = 0
     final: bool = False
-    reopened: bool = False
+    reopens: int = 0
     costs: list[float] = field(default_factory=list)
     stop_at: int = 0
     aborts0: int = 0
@@ -180,18 +181,18 @@ class LegStepSearch:
         self.parent = w
 
     def _backtrack(self, w: _Window) -> bool:
-        """Every candidate of ``w`` failed: reopen the leg step before it (once) with that
-        step's next candidate, since the dead end may have begun there. False when there is
-        none to try."""
+        """Every candidate of ``w`` failed: reopen the leg step before it with that step's
+        next candidate, since the dead end may have begun there (at most ``step_back`` times
+        per leg step). False when there is none to try."""
         parent = self.parent
-        if (not self.params.step_back or parent is None or parent.final or parent.reopened
+        if (parent is None or parent.final or parent.reopens >= int(self.params.step_back)
                 or parent.index + 1 >= len(parent.options)):
             return False
         self.windows.remove(w)
         self.control.release(w.token)
         parent.costs.append(min(w.costs))  # its kept candidate led here
         parent.index += 1
-        parent.reopened = True
+        parent.reopens += 1
         self.parent = None
         self.windows.insert(0, parent)
         self._rewind_to(parent)
