@@ -295,28 +295,34 @@ def test_spread_limit_keeps_the_front_foothold_near_the_rear_feet():
     assert plan.foothold[0] <= 0.805 + spacing * np.cos(pitch) + 0.1 + 1e-9
 
 
+def _runner_episode(seed: int, seconds: float, noise: float = 0.0, **params):
+    """A Go1 17 cm crawl episode driven as the runners drive it (the search can rewind)."""
+    from locodata.sim.episode_control import EpisodeRecorder, run_expert_episode
+
+    env = LocoEnv("go1", "stairs:0.17", command=(0.05, 0.0, 0.0), episode_seconds=seconds,
+                  action_noise=noise)
+    expert = make_expert("stairs", env.robot, env.terrain, **params)
+    obs, info = env.reset(seed=seed)
+    expert.reset(env.robot, env.terrain, seed=seed)
+
+    class Step(EpisodeRecorder):
+        def step(self, action):
+            obs, _, terminated, truncated, info = env.step(action)
+            return obs, info["privileged"], terminated or truncated
+
+    return env, run_expert_episode(env, expert, obs, info["privileged"], Step())
+
+
 def test_episode_search_recovers_where_the_rule_falls_and_the_episode_replays(tmp_path):
     import locodata
     from locodata.sim.collect import collect
     from locodata.sim.collect_config import episode_seed
-    from locodata.sim.episode_control import EpisodeRecorder, run_expert_episode
     from locodata.sim.replay import check_replay
 
     seed = episode_seed(0, "go1", "stairs:0.17", 0)  # the episode collect runs below
 
     def run(**params):
-        env = LocoEnv("go1", "stairs:0.17", command=(0.05, 0.0, 0.0), episode_seconds=20.0,
-                      action_noise=0.02)
-        expert = make_expert("stairs", env.robot, env.terrain, **params)
-        obs, info = env.reset(seed=seed)
-        expert.reset(env.robot, env.terrain, seed=seed)
-
-        class Step(EpisodeRecorder):
-            def step(self, action):
-                obs, _, terminated, truncated, info = env.step(action)
-                return obs, info["privileged"], terminated or truncated
-
-        return env, run_expert_episode(env, expert, obs, info["privileged"], Step())
+        return _runner_episode(seed, 20.0, noise=0.02, **params)
 
     env, control = run(predict=False)
     assert control is None and env.termination == "fall"  # the rule alone falls (~18 s)
@@ -333,22 +339,10 @@ def test_episode_search_recovers_where_the_rule_falls_and_the_episode_replays(tm
 
 
 def test_episode_search_backs_up_a_leg_step_when_every_candidate_fails(monkeypatch):
-    from locodata.sim.episode_control import EpisodeRecorder, run_expert_episode
     from locodata.sim.experts import crawl_search
 
     def run(seed=39, seconds=60.0, **params):
-        env = LocoEnv("go1", "stairs:0.17", command=(0.05, 0.0, 0.0), episode_seconds=seconds)
-        expert = make_expert("stairs", env.robot, env.terrain, **params)
-        obs, info = env.reset(seed=seed)
-        expert.reset(env.robot, env.terrain, seed=seed)
-
-        class Step(EpisodeRecorder):
-            def step(self, action):
-                obs, _, terminated, truncated, info = env.step(action)
-                return obs, info["privileged"], terminated or truncated
-
-        run_expert_episode(env, expert, obs, info["privileged"], Step())
-        return env
+        return _runner_episode(seed, seconds, **params)[0]
 
     backed_up = []
     original = crawl_search.LegStepSearch._backtrack
