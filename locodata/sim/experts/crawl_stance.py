@@ -26,6 +26,8 @@ from __future__ import annotations
 import numpy as np
 
 GRAVITY = 9.81
+#: friction coefficient of the stance forces' cone clip (the crawl's feed-forward)
+STANCE_FRICTION = 0.5
 
 
 def _skew(r: np.ndarray) -> np.ndarray:
@@ -40,7 +42,7 @@ def _skew(r: np.ndarray) -> np.ndarray:
 
 def stance_forces(feet: np.ndarray, stance: np.ndarray, com: np.ndarray, mass: float,
                   v: np.ndarray, v_ref: np.ndarray, omega: np.ndarray, inertia: np.ndarray,
-                  *, c_v: float = 4.0, c_w: float = 4.0, mu: float = 0.5,
+                  *, c_v: float = 4.0, c_w: float = 4.0, mu: float = STANCE_FRICTION,
                   ridge: float = 1e-4) -> np.ndarray:
     """World-frame ground reaction forces (4, 3) on the stance feet (zero on the others).
 

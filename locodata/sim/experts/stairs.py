@@ -77,7 +77,7 @@ from locodata.sim.experts.crawl_plan import (
 )
 from locodata.sim.experts.crawl_predict import RolloutPredictor, candidate_plans
 from locodata.sim.experts.crawl_search import LegStepSearch
-from locodata.sim.experts.crawl_stance import GRAVITY
+from locodata.sim.experts.crawl_stance import GRAVITY, STANCE_FRICTION
 from locodata.sim.experts.kinematics import LegKinematics
 from locodata.sim.model import CONTROL_DT
 from locodata.sim.terrains import Terrain, make_terrain
@@ -158,7 +158,8 @@ class StairsExpert(Expert):
         self._bind_sensed()
         self._tick_constants = T.tick_constants(
             self.legs, self.kp, self.q_default, self._mass_weights, self.inertia,
-            self.inv_scale, self.mass, self.radius, self.touch_force, self.loaded_force, p, 0.5)
+            self.inv_scale, self.mass, self.radius, self.touch_force, self.loaded_force, p,
+            STANCE_FRICTION)
         self.swing_leg = CRAWL_ORDER[self.k]
         self.com_correction = np.zeros(2)
         self.plans_made = 0
@@ -185,18 +186,17 @@ class StairsExpert(Expert):
     def act(self, observation: dict[str, np.ndarray],
             privileged: dict[str, np.ndarray]) -> np.ndarray:
         search = self._search
+        if search is not None and search.resume_window is not None:
+            w = search.resume_window  # the runner went back to a checkpoint
+            self.apply_plan(search.resume(self), w.leg, w.com_now, w.pitch_now)
+            return self._command()
+        self._last = (observation, privileged)  # the search reads the trunk position from it
         if search is not None:
-            if search.resume_window is not None:  # the runner went back to a checkpoint
-                w = search.resume_window
-                self.apply_plan(search.resume(self), w.leg, w.com_now, w.pitch_now)
-                return self._command()
-            self._last = (observation, privileged)  # the search reads the trunk position
             search.observe(self, observation)
             if search.control.pending:
                 return self._action.copy()  # discarded: the runner rewinds first
         frame = privileged.get("frame")
         if frame is not None and self._initialized:
-            self._last = (observation, privileged)
             if self._tick(frame):  # an ordinary step, done in one compiled call
                 self.t += CONTROL_DT
                 return self._action.copy()
@@ -283,8 +283,8 @@ class StairsExpert(Expert):
                         self._rot, self._base, self._v, self._omega, self._feet, self.ref_vel,
                         self.anchor, self.in_swing, self._stance, lg.hip, lg.lateral, lg.l1,
                         lg.l2, lg.reach_min, lg.reach_max, self.kp, self.q_default,
-                        self.inv_scale, self.mass, self.inertia, p.damping_v, p.damping_w, 0.5,
-                        self._action, self._q_des)
+                        self.inv_scale, self.mass, self.inertia, p.damping_v, p.damping_w,
+                        STANCE_FRICTION, self._action, self._q_des)
         return self._action.copy()
 
     def clone(self) -> StairsExpert:
