@@ -31,7 +31,14 @@ import numpy as np
 from locodata import __version__
 from locodata.errors import FormatError, RobotError, SelectionError
 from locodata.io import MANIFEST_NAME, sha256_bytes
-from locodata.models import FeatureSpec, Provenance, RobotSpec, ShardInfo, SourceRef
+from locodata.models import (
+    FeatureSpec,
+    Provenance,
+    RobotSpec,
+    ShardInfo,
+    Simulator,
+    SourceRef,
+)
 from locodata.reader import (
     Dataset,
     check_source_unchanged,
@@ -60,6 +67,22 @@ class _Pool:
     sha256: str
     # the roots holding each of this pool's shards: (uri, manifest sha256, path in that root)
     shard_roots: list[tuple[str, str, str]] = field(default_factory=list)
+
+
+def _common_simulator(pools: list[_Pool]) -> Simulator | None:
+    """The physics engine the pools' data comes from; pools of two engines are refused."""
+    engines: dict[str, tuple[Simulator, str]] = {}
+    for pool in pools:
+        sim = pool.ds.manifest.provenance.simulator if pool.ds.manifest.provenance else None
+        if sim is not None:
+            engines.setdefault(sim.model_dump_json(), (sim, pool.uri))
+    if len(engines) > 1:
+        (a, uri_a), (b, uri_b) = list(engines.values())[:2]
+        raise SelectionError(
+            f"the pools were simulated by different physics engines: {a.name} {a.version}"
+            f" (dt {a.dt}, {a.integrator}) in {uri_a}, {b.name} {b.version} (dt {b.dt},"
+            f" {b.integrator}) in {uri_b}; recollect one of them with the other's engine")
+    return next(iter(engines.values()))[0] if engines else None
 
 
 def _open_pool(source: str | os.PathLike | Dataset) -> _Pool:
@@ -326,6 +349,7 @@ def compose(
             "include_failed": bool(include_failed),
             "materialized": bool(materialize),
         },
+        simulator=_common_simulator(pools),
     )
     meta = {
         "name": name or f"setting-{spec.name}",

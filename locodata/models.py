@@ -208,12 +208,36 @@ class SourceRef(_Model):
     manifest_sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
 
 
+class Simulator(_Model):
+    """The physics engine that produced a dataset's frames, and how it was stepped.
+
+    Example:
+        >>> sim = Simulator(name="mujoco", version="4.2.0", dt=0.005, decimation=4,
+        ...                 integrator="implicitfast")
+        >>> sim.control_dt
+        0.02
+    """
+
+    name: str = Field(min_length=1, description="engine, e.g. 'mujoco'")
+    version: str = Field(min_length=1, description="the engine's release, e.g. '4.2.0'")
+    dt: float = Field(gt=0, allow_inf_nan=False, description="physics time step (s)")
+    decimation: int = Field(ge=1, description="physics steps per recorded frame")
+    integrator: str = Field(default="", description="the engine's integrator, e.g. 'implicitfast'")
+
+    @property
+    def control_dt(self) -> float:
+        """Seconds between two recorded frames (``dt * decimation``)."""
+        return round(self.dt * self.decimation, 12)
+
+
 class Provenance(_Model):
     """Where a derived dataset came from and how it was made."""
 
     sources: list[SourceRef] = Field(default_factory=list)
     tool: str = ""
     parameters: dict[str, Any] = Field(default_factory=dict)
+    simulator: Simulator | None = Field(
+        default=None, description="the physics engine, for simulated data (None otherwise)")
 
 
 class Counts(_Model):

@@ -216,6 +216,7 @@ def materialize(ds: Any, out: Path) -> Manifest:
             "episodes": [int(i) for i in ds.episode_indices],
             "source_provenance": m.provenance.model_dump(mode="json") if m.provenance else None,
         },
+        simulator=m.provenance.simulator if m.provenance else None,
     )
     features = list(m.features)
     with DatasetWriter(out, fps=m.fps, robots=list(m.robots.values()), features=dict(m.features),

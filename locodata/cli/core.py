@@ -61,6 +61,8 @@ def info_dict(uri: str) -> dict:
         "setting": m.setting,
         "groups": summary_groups(ds.episodes),
         "roles": m.roles,
+        "simulator": (m.provenance.simulator.model_dump(mode="json")
+                      if m.provenance and m.provenance.simulator else None),
     }
 
 
@@ -77,6 +79,10 @@ def info(
     console.print(f"[bold]{d['name']}[/] locodata {d['format_version']} · {d['episodes']} episodes"
                   f" · {d['frames']} frames · {d['fps']:g} Hz · {d['shards']} shard(s)"
                   + (" · view" if d["view"] else ""))
+    if d["simulator"]:
+        sim = d["simulator"]
+        console.print(f"simulated with {sim['name']} {sim['version']} (dt {sim['dt']:g} s ×"
+                      f" {sim['decimation']}, {sim['integrator']})")
     table = Table()
     for col in ("robot", "terrain", "skill", "episodes", "frames", "success"):
         table.add_column(col)

@@ -51,6 +51,7 @@ from locodata.sim.collect_summary import (  # noqa: F401 - re-exported (public A
     CollectSummary,
     summary_dict,
 )
+from locodata.sim.model import simulator_record
 from locodata.terrain import TerrainSpec
 
 BACKENDS = ("local", "ray")
@@ -182,7 +183,8 @@ def collect(
         writer = DatasetWriter(
             root, fps=50.0, robots=list(config.robots), features=RECORDED_FEATURES,
             mode="append" if has_dataset else "create",
-            provenance=Provenance(tool="locodata collect", parameters=params),
+            provenance=Provenance(tool="locodata collect", parameters=params,
+                                  simulator=simulator_record()),
             extra={"collect": params},
             description=f"Expert demonstrations collected with locodata collect ({expert}).",
         )

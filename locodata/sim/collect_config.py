@@ -20,6 +20,7 @@ import numpy as np
 from locodata.errors import LocoDataError
 from locodata.models import RobotSpec
 from locodata.sim.experts.base import DEFAULT_DART_NOISE
+from locodata.sim.model import simulator_record
 from locodata.sim.terrains import check_feasible, make_terrain
 from locodata.terrain import TerrainSpec, parse_terrains
 
@@ -116,6 +117,7 @@ class CollectConfig:
             "expert_modes": self.by_cell(lambda c: c.mode),
             "commands": self.by_cell(lambda c: list(c.command)),
             "expert_params": self.by_cell(lambda c: json.loads(c.params)),
+            "simulator": simulator_record().model_dump(mode="json"),
         }
 
     def by_cell(self, value: Callable[[CellPlan], Any]) -> dict[str, dict[str, Any]]:

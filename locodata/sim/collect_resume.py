@@ -27,6 +27,9 @@ HINTS = {
                     " on ramps of 10° or more too; use a new --out",
     "commands": "the command some cell's expert is given differs: the stair crawl now gets and"
                 " records 0.05 m/s, the speed it walks at; use a new --out",
+    "simulator": "the stored episodes were simulated by another physics engine release (or"
+                 " one that was not recorded) than the installed one; physics outcomes differ"
+                 " between releases, so use a new --out",
     "expert_params": "the parameters of some cell's expert differ from those its stored"
                      " episodes ran with (the stair crawl, for one, now checks each leg step"
                      " on the episode itself: `episode_search`); use a new --out",
@@ -41,6 +44,7 @@ def stored_as_today(stored: dict[str, Any], config: Any,
     record) fills ``expert_params``; a cell with no stored episode takes the config's.
     """
     out = dict(stored)
+    out.setdefault("simulator", None)  # not recorded before the engine release was
     if "experts" not in out:  # before ``auto`` chose per robot: per terrain alone
         out["experts"] = _terrain_only_experts(out, config)
     if "expert_modes" not in out:  # before modes: the trot's stairs mode on stairs only
@@ -58,12 +62,22 @@ def stored_as_today(stored: dict[str, Any], config: Any,
 
 def mismatch_hint(diff: list[str], stored: dict[str, Any]) -> str:
     """`` (why)`` for the first differing field with a known reason, else ``""``."""
+    if "simulator" in diff:
+        return f" (stored under {engine_text(stored.get('simulator'))}; {HINTS['simulator']})"
     if "noise" in diff and stored.get("noise") is not None:
         return f" (the stored run used --noise {stored['noise']:g})"
-    for key in ("experts", "noise_by_terrain", "expert_modes", "commands", "expert_params"):
+    for key in ("simulator", "experts", "noise_by_terrain", "expert_modes", "commands",
+                "expert_params"):
         if key in diff:
             return f" ({HINTS[key]})"
     return ""
+
+
+def engine_text(simulator: dict[str, Any] | None) -> str:
+    """``'mujoco 4.2.0'`` for a recorded simulator, ``'an unrecorded engine'`` for None."""
+    if not simulator:
+        return "an unrecorded engine"
+    return f"{simulator.get('name', '?')} {simulator.get('version', '?')}"
 
 
 def _terrain_only_experts(stored: dict[str, Any], config: Any) -> dict[str, dict[str, str]]:

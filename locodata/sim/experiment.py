@@ -23,6 +23,7 @@ from typing import Any
 from locodata.errors import LocoDataError, SelectionError
 from locodata.io import sha256_file
 from locodata.settings import SettingSpec, resolve_setting
+from locodata.sim.model import simulator_record
 from locodata.sim.report import command_text, noise_text
 from locodata.sim.stage_keys import check_stage, data_fingerprint, stage_key, write_stage
 
@@ -323,6 +324,7 @@ def eval_setting(setting: str, run: Path, data: Path, root: Path, scale: Scale, 
     out = root / f"eval-{setting}"
     inputs = {"stage": "eval", "weights": sha256_file(run / "model.safetensors"),
               "data": data_fingerprint(data), "seed": seed,
+              "simulator": simulator_record().model_dump(mode="json"),
               "protocol": {k: getattr(scale, k) for k in (
                   "eval_robots", "eval_terrains", "eval_episodes", "eval_batch",
                   "command_from_data")}}

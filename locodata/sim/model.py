@@ -29,7 +29,7 @@ import numpy as np
 
 from locodata import robots as registry
 from locodata.errors import RobotError, require
-from locodata.models import LEG_ORDER, RobotSpec
+from locodata.models import LEG_ORDER, RobotSpec, Simulator
 from locodata.sim.terrains import Terrain, make_terrain
 from locodata.terrain import TerrainSpec
 
@@ -91,11 +91,26 @@ def _as_terrain(terrain: Terrain | TerrainSpec | str | None) -> Terrain:
     return terrain if isinstance(terrain, Terrain) else make_terrain(terrain)
 
 
+INTEGRATOR = "implicitfast"
+
+
+def simulator_record() -> Simulator:
+    """The physics engine installed here and how locodata steps it (recorded in each dataset).
+
+    Example:
+        >>> rec = simulator_record()
+        >>> rec.name, rec.dt, rec.decimation, rec.integrator
+        ('mujoco', 0.005, 4, 'implicitfast')
+    """
+    return Simulator(name="mujoco", version=str(_mj().__version__), dt=SIM_DT,
+                     decimation=DECIMATION, integrator=INTEGRATOR)
+
+
 def _configure_options(spec) -> None:
     mj = _mj()
     spec.compiler.degree = False
     spec.option.timestep = SIM_DT
-    spec.option.integrator = mj.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.integrator = getattr(mj.mjtIntegrator, f"mjINT_{INTEGRATOR.upper()}")
     spec.option.iterations = 30
     spec.option.ls_iterations = 10
 

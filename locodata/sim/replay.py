@@ -44,7 +44,7 @@ def check_replay(uri: str | os.PathLike, *, episodes: int, seed: int = 0,
     rng = np.random.default_rng(seed)
     picked = sorted(rng.choice(len(rows), size=min(episodes, len(rows)), replace=False))
     collect = (ds.manifest.extra or {}).get("collect") or {}
-    problems = []
+    problems = engine_warnings(ds.manifest)
     for i in picked:
         rec = rows[int(i)]
         where = ds.manifest.shards[rec["shard"]].path
@@ -55,6 +55,29 @@ def check_replay(uri: str | os.PathLike, *, episodes: int, seed: int = 0,
         if message:
             problems.append(Problem("error", where, message, episode=int(rec["episode_index"])))
     return problems
+
+
+def engine_warnings(manifest: Any) -> list[Problem]:
+    """A warning when the installed physics engine is not the one the dataset records.
+
+    A replay under another engine release may diverge although the data is sound (contact
+    solvers change between releases), so a divergence then says little about the data.
+    """
+    from locodata.sim.model import simulator_record
+
+    here = simulator_record()
+    recorded = manifest.provenance.simulator if manifest.provenance else None
+    if recorded is None:
+        return [Problem("warning", "locodata.json", "the dataset does not record the physics"
+                        f" engine it was simulated with; replaying under {here.name}"
+                        f" {here.version}, a divergence may be the engine's")]
+    ours = here.model_dump()
+    differs = [k for k, v in recorded.model_dump().items() if v != ours[k]]
+    if not differs:
+        return []
+    said = ", ".join(f"{k} {getattr(recorded, k)} (installed: {ours[k]})" for k in differs)
+    return [Problem("warning", "locodata.json", f"recorded with another physics engine: {said};"
+                    " a divergence may be the engine's, not the data's")]
 
 
 def _replay_one(ds: Any, rec: dict[str, Any], collect: dict[str, Any], atol: float) -> str:

@@ -94,21 +94,30 @@ def test_stair_gait_rejects_bad_options():
 
 @pytest.mark.parametrize("robot_id", ["aliengo", "b2"])
 def test_trot_climbs_13cm_stairs_at_walking_speed(robot_id):
-    env, speed = climb(robot_id, 0.13, seed=1)
-    assert env.success and env.termination == "success"
-    assert speed > 0.2
+    for seed in (1, 2):
+        env, speed = climb(robot_id, 0.13, seed=seed)
+        assert env.success and env.termination == "success"
+        assert speed > 0.2  # measured 0.29 on Aliengo over seeds 0-5 (mujoco 4.2.0)
 
 
-def test_without_stairs_mode_the_trot_falls_on_the_same_stairs():
-    env, _ = climb("aliengo", 0.13, seed=1, stairs=False)
-    assert not env.success and env.termination == "fall"
+def test_without_stairs_mode_the_trot_does_not_climb_the_same_stairs():
+    # over seeds 0-5 (mujoco 4.2.0) the flat trot fell on 4 and stalled before the riser on 2;
+    # the stairs mode climbed all 6 at 0.29 m/s: assert the contrast, not one seed's outcome
+    for seed in range(4):
+        with_mode, _ = climb("aliengo", 0.13, seed=seed)
+        without, _ = climb("aliengo", 0.13, seed=seed, stairs=False)
+        assert with_mode.success
+        assert not without.success and without.termination in ("fall", "time_limit")
 
 
 def test_on_a_15_degree_ramp_the_stairs_mode_climbs_where_the_flat_trot_falls():
-    env, speed = climb("stoch3", "slope:15", seed=0, command=0.5)
-    assert env.termination == "success" and speed > 0.3
-    env, _ = climb("stoch3", "slope:15", seed=0, command=0.5, stairs=False)
-    assert env.termination == "fall"
+    # seeds 0-5 (mujoco 4.2.0): stairs mode 6/6 at 0.32-0.43 m/s; the flat trot 1/6 (4 falls)
+    seeds = range(6)
+    runs = [climb("stoch3", "slope:15", seed=s, command=0.5) for s in seeds]
+    assert all(env.termination == "success" and speed > 0.25 for env, speed in runs)
+    flat = [climb("stoch3", "slope:15", seed=s, command=0.5, stairs=False)[0] for s in seeds]
+    assert sum(env.success for env in flat) <= 2
+    assert sum(env.termination == "fall" for env in flat) >= 3
 
 
 def actions_of(expert, env, seed, steps):
