@@ -1,4 +1,4 @@
-"""The run directory a training writes and a :class:`~locodata.bc.policy.Policy` loads.
+"""The run directory a training writes and a :class:`~locodata.bc.deploy.policy.Policy` loads.
 
 ``RUN/`` holds:
 
@@ -177,6 +177,6 @@ def check_run_dir(run: str | os.PathLike) -> Path:
 
 def weights_digest(run: str | os.PathLike) -> str:
     """SHA-256 of ``RUN/model.safetensors`` (stored in exports to detect stale ones)."""
-    from locodata.io import sha256_file
+    from locodata.format.files import sha256_file
 
     return sha256_file(Path(run) / WEIGHTS_NAME)

@@ -47,12 +47,12 @@ from locodata.bc import (
     load_model,
     train,
 )
-from locodata.bc.epoch import EpochBatch, train_on_batch
-from locodata.bc.export import OnnxRunner
-from locodata.bc.reference import ReferenceRunner, reference_train_on_batch
+from locodata.bc.deploy.export import OnnxRunner
+from locodata.bc.training.epoch import EpochBatch, train_on_batch
+from locodata.bc.training.reference import ReferenceRunner, reference_train_on_batch
 
 import locodata
-from locodata.synthetic import make_synthetic_dataset
+from locodata.dataset.synthetic import make_synthetic_dataset
 
 SIGNALS = ("joint_pos", "joint_vel", "projected_gravity", "base_ang_vel", "command")
 

@@ -8,7 +8,7 @@ Run:
 
 What is measured, in one run:
 
-- ``collect``: :func:`locodata.sim.collect.collect` with the trot expert, DART noise 0.2 and
+- ``collect``: :func:`locodata.collect.collection.collect` with the trot expert, DART noise 0.2 and
   every privileged column, in-process (``workers=1``), writing a real dataset (each episode
   committed durably, compaction and stats at the end). Physics steps per second = 4 × control
   steps / time.
@@ -50,7 +50,7 @@ def raw_replay(ds_path: Path) -> tuple[float, float, int]:
     import mujoco
 
     import locodata
-    from locodata.sim.model import build_model
+    from locodata.sim.robot_model import build_model
 
     ds = locodata.open(ds_path)
     cpu = wall = 0.0
@@ -85,7 +85,7 @@ def raw_replay(ds_path: Path) -> tuple[float, float, int]:
 
 def run_collect(out: Path, robots: str, episodes: int, seconds: float, workers: int,
                 terrain: str = "flat", expert: str = "trot", noise: float = 0.2):
-    from locodata.sim.collect import collect
+    from locodata.collect.collection import collect
 
     if out.exists():
         shutil.rmtree(out)
@@ -123,7 +123,7 @@ def measure(out: Path, robots: str, episodes: int, seconds: float, terrain: str 
 
 def register_rule_only_stairs() -> str:
     """Register the stair expert with ``predict=False`` under its own name (in-process)."""
-    from locodata.sim.experts import make_expert, register_expert
+    from locodata.experts import make_expert, register_expert
 
     def factory(robot, terrain, **options):
         return make_expert("stairs", robot, terrain, predict=False, **options)

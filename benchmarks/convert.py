@@ -14,7 +14,7 @@ Measured (best of ``--repeats``):
 - hf-read: ``datasets.load_dataset("parquet", data_files=shards)`` (HF reads locodata shards,
   including its arrow-cache conversion, into a fresh cache);
 - mcap-*: :func:`bench_mcap`, the hook for the MCAP converters (runs when
-  ``locodata.converters.mcap`` imports).
+  ``locodata.converters.mcap.convert`` imports).
 
 MB/s is the size of the locodata shards on disk divided by the time; frames/s is frames / time.
 The last line printed is one JSON object with every number.
@@ -54,7 +54,7 @@ def folder_mb(path: Path) -> float:
 
 
 def make_source(root: Path, frames: int) -> Any:
-    from locodata.synthetic import make_synthetic_dataset
+    from locodata.dataset.synthetic import make_synthetic_dataset
 
     robots = ["go1", "aliengo", "stoch3", "b2"]
     terrains = ["flat", "stairs:0.13", "stairs:0.17", "slope:25", "rough-slope:40"]
@@ -112,7 +112,7 @@ def bench_hf(ds: Any, work: Path, repeats: int) -> dict[str, float]:
 def bench_mcap(ds: Any, work: Path, repeats: int) -> dict[str, float]:
     """Hook for the MCAP converters: time ``to_mcap`` (both profiles) and ``from_mcap``.
 
-    Returns ``{row name: seconds}``; an empty dict when ``locodata.converters.mcap`` is not
+    Returns ``{row name: seconds}``; an empty dict when ``locodata.converters.mcap.convert`` is not
     importable (the rows are then reported as not measured).
     """
     try:

@@ -53,7 +53,7 @@ def timed(fn: Callable[[], Any], repeats: int, reset: Callable[[], None] | None 
 
 
 def make_source(root: Path, frames: int, privileged: bool) -> Any:
-    from locodata.synthetic import make_synthetic_dataset
+    from locodata.dataset.synthetic import make_synthetic_dataset
 
     robots = ["go1", "aliengo", "stoch3", "b2"]
     terrains = ["flat", "stairs:0.13", "stairs:0.17", "slope:25", "rough-slope:40"]
@@ -70,7 +70,7 @@ def files_mb(files: list[Path]) -> float:
 
 def native_copy(uri: str, out: Path) -> None:
     import locodata
-    from locodata.writer import DatasetWriter
+    from locodata.dataset.writer import DatasetWriter
 
     ds = locodata.open(uri)
     with DatasetWriter(out, fps=ds.fps, robots=list(ds.robots.values()), features=ds.features,
@@ -98,7 +98,7 @@ def load_messages(files: list[Path]) -> list[tuple[list[Any], list[Any], list[An
 
 
 def mcap_write_floor(loaded: list, out: Path) -> None:
-    from locodata.converters.mcap_export import CHUNK_SIZE
+    from locodata.converters.mcap.exporter import CHUNK_SIZE
     from mcap.writer import CompressionType, Writer
 
     out.mkdir(parents=True, exist_ok=True)

@@ -25,7 +25,7 @@ from pathlib import Path
 def _train_tiny(root: Path, window: int) -> Path:
     from locodata.bc import TrainConfig, train
 
-    from locodata.synthetic import make_synthetic_dataset
+    from locodata.dataset.synthetic import make_synthetic_dataset
 
     data = make_synthetic_dataset(root / "syn", robots=["go1", "b2"], terrains=["flat"],
                                   episodes_per_group=4, length=(60, 120), seed=0)
@@ -59,7 +59,7 @@ def main() -> None:
 
     import torch
 
-    from locodata.sim.evaluate import evaluate
+    from locodata.eval.evaluate import evaluate
 
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp:

@@ -32,8 +32,9 @@ import numpy as np
 
 def run_episode(task: tuple) -> dict:
     from locodata import robots
-    from locodata.sim import LocoEnv, make_expert
-    from locodata.sim.collect import episode_seed
+    from locodata.collect.collection import episode_seed
+    from locodata.experts import make_expert
+    from locodata.sim import LocoEnv
 
     robot_id, speed, k, seconds, noise, pushes = task
     spec = robots.get(robot_id)

@@ -43,8 +43,9 @@ def run_episode(robot: str, terrain: str, seed: int, expert: str, seconds: float
     """Run one episode; returns its record (success, termination, speed, cost)."""
     import numpy as np
 
-    from locodata.sim import LocoEnv, make_expert
-    from locodata.sim.episode_control import EpisodeRecorder, run_expert_episode
+    from locodata.experts import make_expert
+    from locodata.experts.episode_control import EpisodeRecorder, run_expert_episode
+    from locodata.sim import LocoEnv
 
     env = LocoEnv(robot, terrain, command=(command, 0.0, 0.0), episode_seconds=seconds,
                   action_noise=noise)
@@ -136,8 +137,8 @@ def _config_key(expert: str, params: dict[str, Any], seconds: float, noise: floa
         # the experts' full parameter sets, so a changed default is a new configuration
         # (the trot's on a stair terrain, where its stairs mode is on)
         from locodata import robots
-        from locodata.sim import make_expert
-        from locodata.sim.experts import trot_stairs
+        from locodata.experts import make_expert
+        from locodata.experts.trot import stairs_mode as trot_stairs
 
         names = ["stairs", "trot"] if expert == "auto" else [expert]
         for name in names:

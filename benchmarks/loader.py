@@ -5,7 +5,7 @@ Run:
     python benchmarks/loader.py --frames 200000     # smaller
     python benchmarks/loader.py --rebuild           # rebuild the cached dataset
 
-The dataset is synthetic (``locodata.synthetic``), the nine paper robots on three terrains,
+The dataset is synthetic (``locodata.dataset.synthetic``), the nine paper robots on three terrains,
 episode lengths uniform in [200, 1000) frames, with the privileged signals and the applied
 (noisy) action the reference sim pipeline stores. It is cached under
 ``$TMPDIR/locodata-benchmarks/`` (``--cache``).
@@ -83,7 +83,7 @@ def dataset_path(cache: Path, frames: int) -> Path:
 def build(path: Path, frames: int) -> None:
     """Write the synthetic dataset (about ``frames`` frames) at ``path``."""
     from locodata import robots
-    from locodata.synthetic import make_synthetic_dataset
+    from locodata.dataset.synthetic import make_synthetic_dataset
 
     specs = [r.id for r in robots.resolve("all")]
     groups = len(specs) * len(TERRAINS)
@@ -116,7 +116,7 @@ def ensure_dataset(cache: Path, frames: int, rebuild: bool) -> tuple[Path, float
 
 def frame_data_bytes(ds: Any) -> int:
     """Decompressed size of every stored frame column (index columns and all features)."""
-    from locodata.features import FRAME_COLUMNS
+    from locodata.format.features import FRAME_COLUMNS
 
     per_frame = 0
     for spec in {**FRAME_COLUMNS, **ds.features}.values():
@@ -141,7 +141,7 @@ class ArrowFrameDataset:
         self.row = offsets[ep] + self.frame
 
     def __getitem__(self, i: int) -> dict[str, np.ndarray]:
-        from locodata.tables import arrow_to_numpy
+        from locodata.format.tables import arrow_to_numpy
 
         f, row = int(self.frame[i]), int(self.row[i])
         back = min(f, 2)

@@ -37,8 +37,8 @@ def main() -> None:
     from moto.server import ThreadedMotoServer
 
     import locodata
-    from locodata.remote import locator_of
-    from locodata.synthetic import make_synthetic_dataset
+    from locodata.dataset.remote import locator_of
+    from locodata.dataset.synthetic import make_synthetic_dataset
 
     tmp = Path(tempfile.mkdtemp(prefix="locodata-bench-remote-"))
     robots = ["go1", "aliengo", "stoch3", "b2"]

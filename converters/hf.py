@@ -24,12 +24,12 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
+from locodata.dataset.reader import Dataset, open_dataset
+from locodata.dataset.reader import resolve_source as _resolve_source
 from locodata.errors import SelectionError, require
-from locodata.features import FRAME_COLUMNS
-from locodata.layouts import Layout, get_layout
-from locodata.models import FeatureSpec, Manifest
-from locodata.reader import Dataset, open_dataset
-from locodata.reader import resolve_source as _resolve_source
+from locodata.format.features import FRAME_COLUMNS
+from locodata.format.layouts import Layout, get_layout
+from locodata.format.models import FeatureSpec, Manifest
 
 ROBOT_COLUMN = "robot_id"
 OBS_COLUMN = "observation"
@@ -147,7 +147,7 @@ def to_hf_dataset(
 
 
 def _layout_column(ds: Dataset, layout: Layout, table: pa.Table) -> np.ndarray:
-    from locodata.tables import arrow_to_numpy
+    from locodata.format.tables import arrow_to_numpy
 
     layout.widths(ds.features)
     cols = {n: arrow_to_numpy(table[n], ds.features[n]) for n in layout.features}

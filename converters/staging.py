@@ -38,7 +38,7 @@ def check_target(out: str | os.PathLike, *, overwrite: bool) -> Path:
 @contextlib.contextmanager
 def staged_output(out: str | os.PathLike, *, overwrite: bool = False) -> Iterator[Path]:
     """Yield a temp folder beside ``out``: on success it replaces ``out``, on error it is gone."""
-    from locodata.io import remove_stale_staging, staging_prefix
+    from locodata.format.files import remove_stale_staging, staging_prefix
 
     target = check_target(out, overwrite=overwrite)
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -50,7 +50,7 @@ def staged_output(out: str | os.PathLike, *, overwrite: bool = False) -> Iterato
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    from locodata.io import replace_dir
+    from locodata.format.files import replace_dir
 
     try:
         replace_dir(tmp, target)

@@ -8,39 +8,24 @@ Example:
 
 from __future__ import annotations
 
-__version__ = "0.1.0"
-
-from locodata import robots  # noqa: E402
-from locodata.errors import FormatError, LocoDataError, SelectionError, WriterError  # noqa: E402
-from locodata.layouts import Layout, Term, get_layout, register_layout  # noqa: E402
-from locodata.loader import Batch, Loader  # noqa: E402
-from locodata.models import FORMAT_VERSION, Manifest, RobotSpec  # noqa: E402
-from locodata.reader import Dataset, open_dataset  # noqa: E402
-from locodata.terrain import TerrainSpec  # noqa: E402
-from locodata.validate import Problem, validate  # noqa: E402
-from locodata.writer import DatasetWriter  # noqa: E402
+# ``compose`` and ``publish`` are bound eagerly (both are light) so that they are the functions,
+# not the wings ``locodata.compose`` / ``locodata.publish`` that importing a submodule of either
+# would otherwise leave under these names.
+from locodata import robots
+from locodata.compose.composer import compose
+from locodata.dataset.batch import Batch
+from locodata.dataset.loader import Loader
+from locodata.dataset.reader import Dataset, open_dataset
+from locodata.dataset.validate import Problem, validate
+from locodata.dataset.writer import DatasetWriter
+from locodata.errors import FormatError, LocoDataError, SelectionError, WriterError
+from locodata.format.layouts import Layout, Term, get_layout, register_layout
+from locodata.format.models import FORMAT_VERSION, Manifest, RobotSpec
+from locodata.format.terrain import TerrainSpec
+from locodata.publish.release import publish
+from locodata.version import __version__
 
 open = open_dataset  # noqa: A001 - the public name is locodata.open
-
-
-def _loader(self: Dataset, **kwargs) -> Loader:
-    """Shorthand for ``Loader(ds, **kwargs)``."""
-    return Loader(self, **kwargs)
-
-
-Dataset.loader = _loader  # type: ignore[attr-defined]
-
-
-def compose(*args, **kwargs):
-    """Build a composed setting dataset (see :func:`locodata.compose.compose`)."""
-    from locodata.composer import compose as _compose
-
-    return _compose(*args, **kwargs)
-
-
-# Imported eagerly (it is light): a lazy wrapper named ``publish`` would be replaced by the
-# submodule ``locodata.publish`` as soon as anything imports that module.
-from locodata.publish import publish  # noqa: E402
 
 
 def to_hf_dataset(*args, **kwargs):
@@ -51,6 +36,7 @@ def to_hf_dataset(*args, **kwargs):
 
 
 __all__ = [
+    "__version__",
     "FORMAT_VERSION",
     "Batch",
     "Dataset",

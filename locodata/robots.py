@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from locodata.errors import RobotError
-from locodata.models import ModelSource, RobotSpec, default_joint_names
+from locodata.format.models import ModelSource, RobotSpec, default_joint_names
 
 GRAVITY = 9.81
 TRAINING_ROBOTS = ("go1", "aliengo", "stoch3", "b2")

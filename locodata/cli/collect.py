@@ -1,5 +1,5 @@
 """``locodata collect``: expert demonstrations in simulation (thin wrapper over
-:func:`locodata.sim.collect.collect`)."""
+:func:`locodata.collect.collection.collect`)."""
 
 from __future__ import annotations
 
@@ -53,8 +53,8 @@ def collect(
     from locodata.errors import require
 
     require("mujoco", "sim")
-    from locodata.sim.collect import collect as run_collect
-    from locodata.sim.collect import summary_dict
+    from locodata.collect.collection import collect as run_collect
+    from locodata.collect.collection import summary_dict
 
     progress = Progress(
         TextColumn("[bold]collect"), BarColumn(), MofNCompleteColumn(),

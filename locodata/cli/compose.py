@@ -45,9 +45,9 @@ def compose(
     Example: locodata compose --setting 3 --source pool/ --out setting3/ --episodes-per-group 50
     """
     from locodata.cli.core import console, emit_json, info_dict
-    from locodata.composer import compose as run_compose
+    from locodata.compose.composer import compose as run_compose
+    from locodata.compose.settings import paper_label
     from locodata.errors import SelectionError
-    from locodata.settings import paper_label
 
     if (setting is None) == (spec is None):
         raise SelectionError("give exactly one of --setting 1..5 or --spec FILE")

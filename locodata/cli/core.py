@@ -43,8 +43,8 @@ def robots(as_json: Annotated[bool, typer.Option("--json", help="print JSON")] =
 
 def info_dict(uri: str) -> dict:
     """The object ``locodata info --json`` prints."""
-    from locodata.card import summary_groups
-    from locodata.reader import open_dataset
+    from locodata.dataset.reader import open_dataset
+    from locodata.format.card import summary_groups
 
     ds = open_dataset(uri)
     m = ds.manifest
@@ -110,12 +110,12 @@ def validate(
              " the observations (needs the sim extra)")] = 0,
 ) -> None:
     """Check a dataset against the format spec; exit 1 with one line per problem."""
-    from locodata.validate import validate as run_validate
+    from locodata.dataset.validate import validate as run_validate
 
     problems = run_validate(path, deep=deep)
     if replay > 0:
+        from locodata.dataset.validate import Problem
         from locodata.errors import LocoDataError, require
-        from locodata.validate import Problem
 
         require("mujoco", "sim")
         from locodata.sim.replay import check_replay

@@ -104,8 +104,8 @@ def demo(
     """
     from locodata.cli.core import console
     from locodata.cli.evaluate import print_results
-    from locodata.sim.evaluate import machine_info
-    from locodata.sim.experiment import DEMO_SETTING, SCALES, run_pipeline
+    from locodata.eval.evaluate import machine_info
+    from locodata.paper.pipeline import DEMO_SETTING, SCALES, run_pipeline
 
     root = Path(out)
     if fresh and root.exists():
@@ -171,9 +171,9 @@ def reproduce(
     the paper's Table 2 with the cost of the run. Interrupted runs continue where they stopped.
     """
     from locodata.cli.core import console, emit_json, err_console
-    from locodata.sim.evaluate import machine_info
-    from locodata.sim.experiment import parse_settings, run_pipeline, scale_named
-    from locodata.sim.report import comparison_markdown
+    from locodata.eval.evaluate import machine_info
+    from locodata.paper.pipeline import parse_settings, run_pipeline, scale_named
+    from locodata.paper.report import comparison_markdown
 
     names = parse_settings(settings)
     sc = scale_named(scale)

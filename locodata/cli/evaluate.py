@@ -38,13 +38,13 @@ def write_outputs(results, out: Path, *, plots: bool, frames: bool, console: Any
         from locodata.errors import MissingExtraError
 
         try:
-            from locodata.sim.plots import write_plots
+            from locodata.eval.plots import write_plots
 
             files["plots"] = {k: str(v) for k, v in write_plots(results, out / "plots").items()}
         except MissingExtraError as exc:
             console.print(f"[yellow]plots skipped[/]: {exc}")
     if frames:
-        from locodata.sim.eval_frames import render_filmstrips
+        from locodata.eval.frames import render_filmstrips
 
         paths, problem = render_filmstrips(out, out / "plots")
         if problem:
@@ -96,7 +96,7 @@ def eval_command(
     Example: locodata eval --policy runs/s3 --setting-from setting3/ --episodes 3 --out eval-s3
     """
     from locodata.cli.core import console, emit_json, err_console
-    from locodata.sim.evaluate import evaluate
+    from locodata.eval.evaluate import evaluate
 
     quiet = as_json
     if as_json:  # stdout carries the JSON only

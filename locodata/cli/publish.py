@@ -51,7 +51,7 @@ def publish(
 
     Re-running skips files already at the target, so an interrupted publish is resumed.
     """
-    from locodata.publish import publish as run_publish
+    from locodata.publish.release import publish as run_publish
 
     result = run_publish(path, to, private=private, message=message,
                          storage_options=parse_storage_options(storage_option),

@@ -129,8 +129,8 @@ def train(
 
     require("torch", "bc")
     from locodata.bc import checkpoint as ck
-    from locodata.bc import distributed as dd
-    from locodata.bc.train import TrainConfig, Trainer
+    from locodata.bc.training import distributed as dd
+    from locodata.bc.training.trainer import TrainConfig, Trainer
 
     given = {k: v for k, v in {
         "batch": batch, "window": window, "tbptt": tbptt, "warmup": warmup, "lr": lr,
@@ -189,10 +189,10 @@ def export(
     if onnx and native and output is not None:
         raise LocoDataError("--output names one file: export one format at a time with it")
     if onnx:
-        from locodata.bc.export import export_onnx
+        from locodata.bc.deploy.export import export_onnx
 
         typer.echo(f"wrote {export_onnx(run, output)} (checked against torch)")
     if native:
-        from locodata.bc.native import export_native
+        from locodata.bc.deploy.native import export_native
 
         typer.echo(f"wrote {export_native(run, output)} (checked against torch)")

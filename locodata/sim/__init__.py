@@ -1,10 +1,12 @@
-"""Simulation: generated MuJoCo robots, terrains, the LocoEnv gymnasium env, experts, collect.
+"""The simulator: generated MuJoCo robots, terrains and the ``LocoEnv`` gymnasium env.
 
 Needs the ``sim`` extra (mujoco, gymnasium). The gymnasium id ``locodata/LocoEnv-v0`` makes
-``gymnasium.make("locodata/LocoEnv-v0", robot="go1", terrain="stairs:0.13")`` work.
+``gymnasium.make("locodata/LocoEnv-v0", robot="go1", terrain="stairs:0.13")`` work. Experts
+that drive the env live one floor up, in :mod:`locodata.experts`.
 
 Example:
-    >>> from locodata.sim import LocoEnv, make_expert
+    >>> from locodata.sim import LocoEnv
+    >>> from locodata.experts import make_expert
     >>> env = LocoEnv("go1", "flat", command=(1.0, 0, 0), episode_seconds=2.0)
     >>> expert = make_expert("auto", env.robot, env.terrain)
     >>> obs, info = env.reset(seed=0)
@@ -20,14 +22,7 @@ require("mujoco", "sim")
 require("gymnasium", "sim")
 
 from locodata.sim.env import LocoEnv, PushConfig  # noqa: E402
-from locodata.sim.experts import (  # noqa: E402
-    Expert,
-    ExpertError,
-    available_experts,
-    make_expert,
-    register_expert,
-)
-from locodata.sim.model import CONTROL_DT, ModelInfo, build_model, build_spec  # noqa: E402
+from locodata.sim.robot_model import CONTROL_DT, ModelInfo, build_model, build_spec  # noqa: E402
 from locodata.sim.terrains import Terrain, check_feasible, make_terrain  # noqa: E402
 
 ENV_ID = "locodata/LocoEnv-v0"
@@ -42,6 +37,11 @@ def _register_gym() -> None:
 
 _register_gym()
 
-__all__ = ["CONTROL_DT", "ENV_ID", "Expert", "ExpertError", "LocoEnv", "ModelInfo",
-           "PushConfig", "Terrain", "available_experts", "build_model", "build_spec",
-           "check_feasible", "make_expert", "make_terrain", "register_expert"]
+__all__ = [
+    # the env
+    "ENV_ID", "LocoEnv", "PushConfig",
+    # the robot model
+    "CONTROL_DT", "ModelInfo", "build_model", "build_spec",
+    # terrains
+    "Terrain", "check_feasible", "make_terrain",
+]

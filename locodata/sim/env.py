@@ -34,7 +34,8 @@ import numpy as np
 
 from locodata import robots as registry
 from locodata.errors import LocoDataError, require
-from locodata.models import RobotSpec
+from locodata.format.models import RobotSpec
+from locodata.format.terrain import TerrainSpec
 from locodata.sim.kernels import (
     A_HEIGHT,
     A_N,
@@ -48,9 +49,8 @@ from locodata.sim.kernels import (
     apply_action,
     observe,
 )
-from locodata.sim.model import CONTROL_DT, DECIMATION, build_model, standing_qpos
+from locodata.sim.robot_model import CONTROL_DT, DECIMATION, build_model, standing_qpos
 from locodata.sim.terrains import Terrain, check_feasible, make_terrain
-from locodata.terrain import TerrainSpec
 
 OBS_KEYS = ("joint_pos", "joint_vel", "projected_gravity", "base_ang_vel", "command")
 PRIVILEGED_KEYS = ("base_lin_vel", "base_pos", "base_quat", "foot_contact",

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from locodata.validate import Problem
+from locodata.dataset.validate import Problem
 
 OBS_KEYS = ("joint_pos", "joint_vel", "projected_gravity", "base_ang_vel", "command")
 DEFAULT_ATOL = 1e-5
@@ -63,7 +63,7 @@ def engine_warnings(manifest: Any) -> list[Problem]:
     A replay under another engine release may diverge although the data is sound (contact
     solvers change between releases), so a divergence then says little about the data.
     """
-    from locodata.sim.model import simulator_record
+    from locodata.sim.robot_model import simulator_record
 
     here = simulator_record()
     recorded = manifest.provenance.simulator if manifest.provenance else None

@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 
 from locodata.errors import TerrainError
-from locodata.models import RobotSpec
-from locodata.terrain import TerrainSpec
+from locodata.format.models import RobotSpec
+from locodata.format.terrain import TerrainSpec
 
 START_X = 1.0
 WIDTH = 3.0

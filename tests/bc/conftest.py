@@ -14,7 +14,7 @@ def _one_thread():
 
 @pytest.fixture(scope="session")
 def syn_ds(tmp_path_factory):
-    from locodata.synthetic import make_synthetic_dataset
+    from locodata.dataset.synthetic import make_synthetic_dataset
 
     return make_synthetic_dataset(tmp_path_factory.mktemp("syn") / "ds", robots=["go1", "b2"],
                                   terrains=["flat", "stairs:0.13"], episodes_per_group=5,

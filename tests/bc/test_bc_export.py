@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 from locodata.bc import Policy, export_onnx, load_model
-from locodata.bc.export import compare_rollout
-from locodata.bc.step import PolicyStep
+from locodata.bc.deploy.export import compare_rollout
+from locodata.bc.deploy.step import PolicyStep
 
 from locodata.errors import LocoDataError
 
@@ -81,7 +81,7 @@ def test_batched_onnx_envs_with_partial_reset_equal_torch(onnx_run, syn_ds):
 def test_runner_reads_state_names_and_dtypes_from_the_graph(tmp_path):
     """Any state layout runs (e.g. graphs exported before the state changed): here a float
     counter and an int64 counter, each stepped by the graph, with a partial reset between."""
-    from locodata.bc.export import OnnxRunner
+    from locodata.bc.deploy.export import OnnxRunner
     from onnx import TensorProto, helper
 
     one_f = helper.make_tensor("one_f", TensorProto.FLOAT, [], [1.0])
@@ -147,7 +147,7 @@ def test_an_export_that_fails_its_check_leaves_the_previous_graph(onnx_run, tmp_
                                                                    monkeypatch):
     import shutil
 
-    from locodata.bc import export
+    from locodata.bc.deploy import export
 
     run = tmp_path / "run"
     shutil.copytree(onnx_run, run)

@@ -127,7 +127,7 @@ def test_deployed_step_equals_reference_with_resets(config):
 
 
 def test_positional_embedding_is_the_papers_sinusoid():
-    from locodata.bc.model import sinusoidal_table
+    from locodata.bc.training.network import sinusoidal_table
 
     pe = sinusoidal_table(100, 64)
     assert torch.allclose(pe[7, 2 * 3], torch.sin(torch.tensor(7 / 10000 ** (6 / 64))))

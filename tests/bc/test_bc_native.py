@@ -8,8 +8,8 @@ import shutil
 import numpy as np
 import pytest
 from locodata.bc import NativeRunner, Policy, export_native, load_model
-from locodata.bc.native import NATIVE_NAME, compare_rollout, read_native
-from locodata.bc.step import PolicyStep
+from locodata.bc.deploy.native import NATIVE_NAME, compare_rollout, read_native
+from locodata.bc.deploy.step import PolicyStep
 
 from locodata.errors import LocoDataError
 
@@ -51,8 +51,8 @@ def test_torch_and_compiled_step_agree_over_500_steps(native_run):
 ], ids=["paper", "emb48-gru16", "emb16-gru48-w1", "mlp3"])
 def test_random_models_of_other_sizes_agree(tmp_path, sizes, steps):
     import torch
-    from locodata.bc.model import GroqLoco, GroqLocoConfig
-    from locodata.bc.native import expected_sizes, step_arrays
+    from locodata.bc.deploy.native import expected_sizes, step_arrays
+    from locodata.bc.training.network import GroqLoco, GroqLocoConfig
 
     torch.manual_seed(0)
     model = GroqLoco(GroqLocoConfig(obs_dim=57, action_dim=12, **sizes)).eval()
@@ -204,7 +204,7 @@ def test_policy_refuses_a_stale_or_foreign_file(native_run, tmp_path):
 
 def test_an_export_that_fails_its_check_leaves_the_previous_file(native_run, tmp_path,
                                                                   monkeypatch):
-    from locodata.bc import native
+    from locodata.bc.deploy import native
 
     run = tmp_path / "run"
     shutil.copytree(native_run, run)

@@ -10,8 +10,8 @@ from locodata.bc import ObservationBuilder, Policy, load_model
 import locodata
 from locodata import robots
 from locodata.errors import LocoDataError
-from locodata.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
-from locodata.layouts import Layout, Term, get_layout
+from locodata.format.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
+from locodata.format.layouts import Layout, Term, get_layout
 
 SIGNALS = ("joint_pos", "joint_vel", "projected_gravity", "base_ang_vel", "command")
 
@@ -158,7 +158,7 @@ def test_step_is_exact_for_a_constant_feature():
     not cost the deployed step its precision: folding the mean into the encoder's bias as well
     cancels two ~1e5-sized float32 terms (action errors ~1e-3 on trained weights)."""
     from locodata.bc import GroqLoco, GroqLocoConfig
-    from locodata.bc.step import PolicyStep
+    from locodata.bc.deploy.step import PolicyStep
 
     torch.manual_seed(0)
     model = GroqLoco(GroqLocoConfig(window=8)).eval()
@@ -182,7 +182,7 @@ def test_step_ignores_an_input_that_never_varied_in_the_data():
     """A policy trained at one commanded speed never saw the command as anything but 0 after
     normalisation; commanding another speed must not feed it (0.5 - 0.1) / 1e-6 = 4e5."""
     from locodata.bc import GroqLoco, GroqLocoConfig
-    from locodata.bc.step import PolicyStep
+    from locodata.bc.deploy.step import PolicyStep
 
     torch.manual_seed(1)
     model = GroqLoco(GroqLocoConfig(window=8)).eval()
@@ -210,7 +210,7 @@ def test_train_report_lists_the_inputs_that_never_varied(trained_run):
     inputs whose std is at the floor (and the policy step ignores them)."""
     import json
 
-    from locodata.stats import CONSTANT_STD
+    from locodata.dataset.stats import CONSTANT_STD
 
     rep = json.loads((trained_run / "report.json").read_text())
     cfg = json.loads((trained_run / "config.json").read_text())

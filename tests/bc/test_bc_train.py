@@ -13,7 +13,7 @@ from locodata.bc import checkpoint as ck
 
 import locodata
 from locodata.errors import LocoDataError, SelectionError
-from locodata.layouts import Layout, Term, register_layout
+from locodata.format.layouts import Layout, Term, register_layout
 
 
 def cfg(ds, out, **kw):
@@ -154,7 +154,7 @@ def test_resume_after_a_crash_keeps_one_metrics_line_per_epoch(syn_ds, tmp_path)
 def test_resume_refuses_data_that_changed(tmp_path):
     import shutil
 
-    from locodata.synthetic import make_synthetic_dataset
+    from locodata.dataset.synthetic import make_synthetic_dataset
 
     path = tmp_path / "d"
     data = make_synthetic_dataset(path, robots=["go1"], terrains=["flat"],
@@ -273,8 +273,8 @@ def test_training_epoch_equals_the_step_by_step_procedure(syn_ds, warm):
     import copy
 
     from locodata.bc import AdaptiveLoss, GroqLoco, GroqLocoConfig
-    from locodata.bc.epoch import EpochBatch, train_on_batch
-    from locodata.bc.reference import reference_train_on_batch
+    from locodata.bc.training.epoch import EpochBatch, train_on_batch
+    from locodata.bc.training.reference import reference_train_on_batch
 
     loader = locodata.Loader(syn_ds, batch_size=5, normalize=True, seed=4)
     batch = EpochBatch.from_loader(loader.sample())
@@ -335,7 +335,7 @@ def test_window_sampling_config_errors(syn_ds, tmp_path):
 
 
 def test_sampled_windows_cover_episodes_and_align_their_starts(syn_ds):
-    from locodata.bc.epoch import sample_windows
+    from locodata.bc.training.epoch import sample_windows
 
     loader = locodata.Loader(syn_ds, layout="groq57", batch_size=8, mode="episodes",
                              normalize=True)
@@ -352,9 +352,9 @@ def test_sampled_windows_cover_episodes_and_align_their_starts(syn_ds):
 
 
 def test_a_window_at_an_episode_start_trains_on_the_whole_episode_outputs(syn_ds):
-    from locodata.bc.epoch import EpochBatch, train_on_windows
-    from locodata.bc.loss import AdaptiveLoss
-    from locodata.bc.model import GroqLoco, GroqLocoConfig
+    from locodata.bc.training.epoch import EpochBatch, train_on_windows
+    from locodata.bc.training.loss import AdaptiveLoss
+    from locodata.bc.training.network import GroqLoco, GroqLocoConfig
 
     torch.manual_seed(0)
     loader = locodata.Loader(syn_ds, layout="groq57", batch_size=8, mode="episodes",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from locodata.synthetic import make_synthetic_dataset
+from locodata.dataset.synthetic import make_synthetic_dataset
 
 POOL_ROBOTS = ("go1", "aliengo", "stoch3", "b2")
 POOL_TERRAINS = ("flat", "stairs:0.13", "stairs:0.17")

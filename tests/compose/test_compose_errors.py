@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import locodata
+from locodata.dataset.synthetic import make_synthetic_dataset, synthetic_episode
 from locodata.errors import FormatError, SelectionError
-from locodata.synthetic import make_synthetic_dataset, synthetic_episode
-from locodata.terrain import TerrainSpec
+from locodata.format.terrain import TerrainSpec
 
 
 @pytest.fixture()
@@ -108,12 +108,12 @@ def test_output_rules(pool, tmp_path):
 
 
 def test_a_failure_while_writing_leaves_nothing(pool, tmp_path, monkeypatch):
-    import locodata.writer
+    import locodata.dataset.writer
 
     def boom(root):
         raise OSError("disk full")
 
-    monkeypatch.setattr(locodata.writer, "finalize", boom)
+    monkeypatch.setattr(locodata.dataset.writer, "finalize", boom)
     with pytest.raises(OSError, match="disk full"):
         locodata.compose(2, pool.uri, tmp_path / "out")
     assert list(tmp_path.iterdir()) == []

@@ -8,9 +8,9 @@ import pytest
 
 import locodata
 from locodata.cli.core import info_dict
-from locodata.composer import PRESETS, paper_label
+from locodata.compose.composer import PRESETS, paper_label
+from locodata.dataset.stats import compute_stats
 from locodata.robots import list_robots
-from locodata.stats import compute_stats
 
 # Section "Experiment Settings" of the paper: (flat robots, stair robots).
 PAPER_SETTINGS = {

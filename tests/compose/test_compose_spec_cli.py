@@ -8,7 +8,7 @@ import pytest
 
 import locodata
 from locodata.cli import main
-from locodata.composer import load_setting_file, resolve_setting
+from locodata.compose.composer import load_setting_file, resolve_setting
 from locodata.errors import SelectionError
 
 YAML_SPEC = """\
@@ -101,7 +101,7 @@ def test_cli_compose_exit_codes_and_output(pool, tmp_path, capsys):
 
 
 def test_cli_spec_materialize_two_sources_json(pool, tmp_path, capsys):
-    from locodata.synthetic import make_synthetic_dataset
+    from locodata.dataset.synthetic import make_synthetic_dataset
 
     extra = make_synthetic_dataset(tmp_path / "extra", robots=["b1"], terrains=["stairs:0.13"],
                                    episodes_per_group=2, length=20, seed=9)

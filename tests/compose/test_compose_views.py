@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import locodata
+from locodata.dataset.synthetic import make_synthetic_dataset
 from locodata.errors import SelectionError
-from locodata.synthetic import make_synthetic_dataset
 
 FRAME_KEYS = ("frame_index", "timestamp", "terminated", "truncated")
 

@@ -15,9 +15,9 @@ import pytest  # noqa: E402
 from locodata.converters.hf import hf_features, shard_files, to_hf_dataset  # noqa: E402
 
 import locodata  # noqa: E402
+from locodata.dataset.synthetic import make_synthetic_dataset  # noqa: E402
 from locodata.errors import SelectionError  # noqa: E402
-from locodata.features import FRAME_COLUMNS  # noqa: E402
-from locodata.synthetic import make_synthetic_dataset  # noqa: E402
+from locodata.format.features import FRAME_COLUMNS  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -14,8 +14,8 @@ from locodata.converters.lerobot import from_lerobot, load_mapping, to_lerobot
 from locodata.converters.staging import OutputExistsError
 
 from locodata.cli import main
+from locodata.dataset.synthetic import make_synthetic_dataset
 from locodata.errors import FormatError, LocoDataError
-from locodata.synthetic import make_synthetic_dataset
 
 DATA = "data/chunk-000/file-000.parquet"
 
@@ -226,7 +226,7 @@ def test_export_refuses_existing_target_and_cleans_up_on_failure(export, tmp_pat
         to_lerobot(ds, tmp_path / "taken")
     assert (tmp_path / "taken" / "keep.txt").exists()
 
-    from locodata.converters import lerobot_export
+    from locodata.converters.lerobot import exporter as lerobot_export
 
     def boom(self, *args, **kwargs):
         raise FormatError("disk full (simulated)")

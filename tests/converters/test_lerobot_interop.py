@@ -20,7 +20,7 @@ import pytest  # noqa: E402
 from locodata.converters.lerobot import from_lerobot, task_text, to_lerobot  # noqa: E402
 
 import locodata  # noqa: E402
-from locodata.synthetic import make_synthetic_dataset  # noqa: E402
+from locodata.dataset.synthetic import make_synthetic_dataset  # noqa: E402
 
 WINDOW = 6
 

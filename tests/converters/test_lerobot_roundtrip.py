@@ -12,11 +12,11 @@ from locodata.converters.lerobot import from_lerobot, task_text, to_lerobot
 
 import locodata
 from locodata.cli import main
-from locodata.features import REQUIRED_FEATURES
-from locodata.layouts import get_layout
-from locodata.models import FeatureSpec
-from locodata.synthetic import make_synthetic_dataset, synthetic_episode
-from locodata.terrain import TerrainSpec
+from locodata.dataset.synthetic import make_synthetic_dataset, synthetic_episode
+from locodata.format.features import REQUIRED_FEATURES
+from locodata.format.layouts import get_layout
+from locodata.format.models import FeatureSpec
+from locodata.format.terrain import TerrainSpec
 
 
 @pytest.fixture(scope="module")

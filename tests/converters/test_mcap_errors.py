@@ -10,8 +10,8 @@ import mcap.writer as mcap_writer
 import pytest
 from locodata.converters.mcap import McapConversionError, from_mcap, to_mcap
 
+from locodata.dataset.synthetic import make_synthetic_dataset
 from locodata.errors import LocoDataError
-from locodata.synthetic import make_synthetic_dataset
 
 
 @pytest.fixture(scope="module")
@@ -116,7 +116,7 @@ def test_wrong_shape(exported, tmp_path, profile):
             msg = json.loads(data)
             msg["position"] = msg["position"][:11]
             return json.dumps(msg).encode()
-        from locodata.converters.mcap_schemas import JOINT_STATE, ros2_msgdef
+        from locodata.converters.mcap.schemas import JOINT_STATE, ros2_msgdef
         from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
 
         msg = generate_dynamic(JOINT_STATE, ros2_msgdef(JOINT_STATE))[JOINT_STATE](data)

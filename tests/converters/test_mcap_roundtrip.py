@@ -9,12 +9,12 @@ import pytest
 from locodata.converters.mcap import from_mcap, to_mcap
 
 import locodata
-from locodata.io import MANIFEST_NAME
-from locodata.models import FeatureSpec
-from locodata.reader import load_manifest
-from locodata.synthetic import make_synthetic_dataset, synthetic_episode
-from locodata.terrain import TerrainSpec
-from locodata.writer import write_manifest
+from locodata.dataset.reader import load_manifest
+from locodata.dataset.synthetic import make_synthetic_dataset, synthetic_episode
+from locodata.dataset.writer import write_manifest
+from locodata.format.files import MANIFEST_NAME
+from locodata.format.models import FeatureSpec
+from locodata.format.terrain import TerrainSpec
 
 PROFILES = ["json", "ros2"]
 _META_FIELDS = ("name", "description", "license", "created", "fps", "features", "robots",
@@ -64,8 +64,8 @@ def custom_ds(tmp_path_factory):
     """Odd dtypes and values: float64/int64/bool custom features, extreme float32 numbers."""
     root = tmp_path_factory.mktemp("mcap-custom") / "src"
     feats = {
-        "joint_torque": locodata.features.OPTIONAL_FEATURES["joint_torque"],
-        "base_pos": locodata.features.OPTIONAL_FEATURES["base_pos"],
+        "joint_torque": locodata.format.features.OPTIONAL_FEATURES["joint_torque"],
+        "base_pos": locodata.format.features.OPTIONAL_FEATURES["base_pos"],
         "gait_phase": FeatureSpec(dtype="float64", shape=[], kind="info", unit="rad"),
         "step_count": FeatureSpec(dtype="int64", shape=[], kind="info"),
         "feet_down": FeatureSpec(dtype="bool", shape=[4], kind="privileged",

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from locodata.synthetic import make_synthetic_dataset
+from locodata.dataset.synthetic import make_synthetic_dataset
 
 
 @pytest.fixture(scope="session")

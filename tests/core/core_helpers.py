@@ -12,9 +12,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from locodata.features import REQUIRED_FEATURES
-from locodata.io import sha256_bytes
-from locodata.models import FeatureSpec
+from locodata.format.features import REQUIRED_FEATURES
+from locodata.format.files import sha256_bytes
+from locodata.format.models import FeatureSpec
 
 #: A scalar user feature holding ``episode_index * 1000 + frame_index`` (exact in float32).
 TAG = FeatureSpec(dtype="float32", shape=[], unit="", description="test tag", kind="info")

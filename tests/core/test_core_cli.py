@@ -32,7 +32,7 @@ def test_robots_json(capsys):
     assert ids[:9] == ["a1", "go1", "aliengo", "stoch3", "b1", "b2", "stoch5", "lite3", "x30"]
     go1 = next(r for r in robots if r["id"] == "go1")
     assert go1["mass"] == 13 and go1["thigh_length"] == 0.22 and len(go1["kp"]) == 12
-    locodata.models.RobotSpec.model_validate(go1)
+    locodata.format.models.RobotSpec.model_validate(go1)
 
 
 def test_robots_table(capsys):

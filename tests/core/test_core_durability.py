@@ -16,7 +16,7 @@ import pytest
 from core_helpers import episode_arrays, errors, warnings_of
 
 import locodata
-from locodata import dataset_files
+from locodata.dataset import commit as dataset_files
 
 # opening a dataset killed mid-commit warns that it recovered the episodes table: expected here
 pytestmark = pytest.mark.filterwarnings(

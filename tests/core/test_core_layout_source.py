@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 import locodata
+from locodata.dataset.stats import layout_normalization
+from locodata.dataset.synthetic import make_synthetic_dataset
 from locodata.errors import SelectionError
-from locodata.layouts import Layout, Term, get_layout
-from locodata.stats import layout_normalization
-from locodata.synthetic import make_synthetic_dataset
+from locodata.format.layouts import Layout, Term, get_layout
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,7 @@ from core_helpers import TAG, episode_arrays
 
 import locodata
 from locodata.errors import SelectionError
-from locodata.layouts import Layout, Term, get_layout
+from locodata.format.layouts import Layout, Term, get_layout
 
 LENGTHS = [1, 2, 3, 5, 17, 40, 8, 23, 2, 31, 12, 6, 9, 1, 14]
 ROBOTS = ("go1", "b2", "a1")
@@ -449,7 +449,7 @@ def test_gather_of_arbitrary_frames(tagged, normalize):
 def test_normalised_input_that_never_varies_is_exactly_zero(tmp_path):
     """The robot encoding of a one-robot dataset has std at the floor: normalised, it must be 0
     (what the deployed step feeds), not float32 rounding times 1e6."""
-    from locodata.synthetic import make_synthetic_dataset
+    from locodata.dataset.synthetic import make_synthetic_dataset
 
     ds = make_synthetic_dataset(tmp_path / "one", robots=["go1"], terrains=["flat"],
                                 episodes_per_group=2, length=(20, 30), seed=0)

@@ -9,15 +9,16 @@ import sys
 import pytest
 
 import locodata
-from locodata import schemas
+from locodata.format import schemas
 
 HEAVY = ("torch", "mujoco", "lerobot", "mcap", "datasets", "gymnasium", "onnxruntime")
 
 
 def test_core_import_stays_light():
     code = ("import sys, locodata, locodata.cli\n"
-            "import locodata.synthetic, locodata.validate, locodata.stats, locodata.schemas\n"
-            "ds = locodata.synthetic.make_synthetic_dataset(sys.argv[1], robots=['go1'],"
+            "import locodata.dataset.synthetic, locodata.dataset.validate,"
+            " locodata.dataset.stats, locodata.format.schemas\n"
+            "ds = locodata.dataset.synthetic.make_synthetic_dataset(sys.argv[1], robots=['go1'],"
             " terrains=['flat'], episodes_per_group=2, length=5)\n"
             "ds.loader(batch_size=2, normalize=True).sample(); locodata.validate(sys.argv[1])\n"
             f"print(sorted(m for m in sys.modules if m.split('.')[0] in {HEAVY!r}))\n")
@@ -32,8 +33,8 @@ def test_core_import_stays_light():
 
 def test_schemas_have_not_drifted():
     problems = schemas.check_schemas()
-    assert problems == [], "run `python -m locodata.schemas`: " + "; ".join(problems)
-    proc = subprocess.run([sys.executable, "-m", "locodata.schemas", "--check"],
+    assert problems == [], "run `python -m locodata.format.schemas`: " + "; ".join(problems)
+    proc = subprocess.run([sys.executable, "-m", "locodata.format.schemas", "--check"],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
 

@@ -14,8 +14,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import locodata
-from locodata.features import OPTIONAL_FEATURES, feature_table
-from locodata.terrain import TerrainSpec
+from locodata.format.features import OPTIONAL_FEATURES, feature_table
+from locodata.format.terrain import TerrainSpec
 
 ROBOT_CHOICES = ("go1", "b2", "a1", "x30", "rand-7-0", "rand-7-3")
 TERRAINS = ("flat", "stairs:0.17", "stairs:0.13:tread=0.28", "slope:25", "rough-slope:40")
@@ -136,7 +136,7 @@ def test_user_robot_and_custom_feature_round_trip(tmp_path):
     spec = locodata.robots.quadruped_spec("mybot", "My Bot", mass=9.0, base_length=0.35,
                                           base_width=0.18, standing_height=0.35,
                                           thigh_length=0.18, calf_length=0.19)
-    pressure = locodata.models.FeatureSpec(dtype="float64", shape=[4], unit="Pa",
+    pressure = locodata.format.models.FeatureSpec(dtype="float64", shape=[4], unit="Pa",
                                            kind="privileged")
     root = tmp_path / "ds"
     with locodata.DatasetWriter(root, robots=[spec], features={"foot_pressure": pressure}) as w:

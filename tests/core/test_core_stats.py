@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import locodata
-from locodata import stats as stats_module
+from locodata.dataset import stats as stats_module
 from locodata.errors import SelectionError
-from locodata.layouts import Layout, Term
+from locodata.format.layouts import Layout, Term
 
 
 def frames_of(ds, feature, robot=None):

@@ -21,7 +21,7 @@ from core_helpers import (
 
 import locodata
 from locodata.errors import FormatError, VersionError
-from locodata.io import sha256_bytes, sha256_file
+from locodata.format.files import sha256_bytes, sha256_file
 
 
 @pytest.fixture()

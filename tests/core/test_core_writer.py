@@ -90,7 +90,7 @@ def test_not_an_array(writer):
 
 
 def test_integer_feature_refuses_fractions(tmp_path):
-    count = locodata.models.FeatureSpec(dtype="int64", shape=[], kind="info")
+    count = locodata.format.models.FeatureSpec(dtype="int64", shape=[], kind="info")
     with locodata.DatasetWriter(tmp_path / "ds", robots=["go1"], features={"count": count}) as w:
         begin(w)
         base = frames(3)
@@ -214,7 +214,7 @@ def test_files_are_world_readable(tmp_path):
 
 
 def test_many_commits_stay_compact(tmp_path, monkeypatch):
-    from locodata import writer as writer_module
+    from locodata.dataset import writer as writer_module
 
     monkeypatch.setattr(writer_module, "COMPACT_AFTER_SMALL_SHARDS", 4)
     root = tmp_path / "ds"

@@ -11,7 +11,7 @@ from tests_eval_helpers import TINY_MODEL, TINY_WINDOW
 @pytest.fixture(scope="session")
 def eval_pool(tmp_path_factory):
     """Synthetic episodes of go1, stoch3 and b2 on flat and both preset stair heights."""
-    from locodata.synthetic import make_synthetic_dataset
+    from locodata.dataset.synthetic import make_synthetic_dataset
 
     return make_synthetic_dataset(tmp_path_factory.mktemp("eval-pool") / "pool",
                                   robots=["go1", "stoch3", "b2"],

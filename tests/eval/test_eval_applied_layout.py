@@ -15,7 +15,7 @@ def applied_run(tmp_path_factory):
     import torch
     from locodata.bc import TrainConfig, train
 
-    from locodata.synthetic import make_synthetic_dataset
+    from locodata.dataset.synthetic import make_synthetic_dataset
 
     root = tmp_path_factory.mktemp("applied")
     ds = make_synthetic_dataset(root / "ds", robots=("go1", "stoch3"), terrains=("flat",),
@@ -29,9 +29,9 @@ def applied_run(tmp_path_factory):
 
 
 def test_the_run_feeds_back_its_own_actions(applied_run):
-    from locodata.bc.policy import Policy
+    from locodata.bc.deploy.policy import Policy
 
-    from locodata.sim.evaluate import check_run
+    from locodata.eval.evaluate import check_run
 
     cfg = check_run(applied_run)
     assert cfg["layout"]["name"] == "groq57_applied"
@@ -51,7 +51,7 @@ def test_the_run_feeds_back_its_own_actions(applied_run):
 
 
 def test_the_run_evaluates_closed_loop(applied_run):
-    from locodata.sim.evaluate import evaluate
+    from locodata.eval.evaluate import evaluate
 
     res = evaluate(applied_run, robots="go1", terrains="flat", episodes=1, seconds=0.2,
                    attention="none")

@@ -1,4 +1,4 @@
-"""The attention-weight accessor (locodata.bc.attention) matches the deployed policy."""
+"""The attention-weight accessor (locodata.bc.deploy.attention) matches the deployed policy."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch  # noqa: F401 - the bc extra (in dev) must be installed
 from locodata.bc import Policy
-from locodata.bc.attention import attention_weights, run_attention_weights
-from locodata.bc.policy import load_model
+from locodata.bc.deploy.attention import attention_weights, run_attention_weights
+from locodata.bc.deploy.policy import load_model
 from tests_eval_helpers import TINY_WINDOW
 
 

@@ -26,7 +26,7 @@ def test_eval_cli_json_and_files(tmp_path, capsys):
 
 
 def test_eval_cli_json_stays_pure_when_a_warning_is_printed(tmp_path, capsys, monkeypatch):
-    from locodata.sim import eval_frames
+    from locodata.eval import frames as eval_frames
 
     # a machine without EGL/OSMesa: the filmstrips are skipped with a warning
     monkeypatch.setattr(eval_frames, "render_filmstrips", lambda *a, **k: ([], "no GL context"))

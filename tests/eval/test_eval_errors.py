@@ -9,7 +9,7 @@ import pytest
 
 from locodata.cli import main
 from locodata.errors import LocoDataError, RobotError, TerrainError
-from locodata.sim.evaluate import EvalError, evaluate
+from locodata.eval.evaluate import EvalError, evaluate
 
 
 def _copy_run(run, tmp_path, edit):

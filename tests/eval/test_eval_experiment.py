@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from locodata.errors import SelectionError
-from locodata.sim.eval_results import CellResult, EvalResults
-from locodata.sim.experiment import (
+from locodata.eval.results import CellResult, EvalResults
+from locodata.paper.pipeline import (
     SCALES,
     Reporter,
     compose_setting,
@@ -14,7 +14,7 @@ from locodata.sim.experiment import (
     parse_settings,
     scale_named,
 )
-from locodata.sim.report import comparison_markdown, setting_table
+from locodata.paper.report import comparison_markdown, setting_table
 
 
 def test_parse_settings():
@@ -71,7 +71,7 @@ def test_setting_table_keeps_stair_heights_the_paper_did_not_test():
 
 
 def test_report_prints_a_command_range():
-    from locodata.sim.experiment import SettingOutcome, StageTimes
+    from locodata.paper.pipeline import SettingOutcome, StageTimes
 
     res = _results({("go1", "flat"): True}, {"go1": "FS"})
     outcome = SettingOutcome(setting="4", results=res, times=StageTimes(train=61.0))
@@ -93,7 +93,7 @@ def test_report_prints_a_command_range():
 
 
 def test_compose_falls_back_to_the_heights_with_data(tmp_path):
-    from locodata.synthetic import make_synthetic_dataset
+    from locodata.dataset.synthetic import make_synthetic_dataset
 
     flat = make_synthetic_dataset(tmp_path / "flat", robots=["stoch3"], terrains=["flat"],
                                   episodes_per_group=2, length=(20, 30))
@@ -112,7 +112,7 @@ def test_compose_falls_back_to_the_heights_with_data(tmp_path):
 
 
 def test_a_pool_from_other_settings_is_refused_with_the_way_out(tmp_path):
-    from locodata.sim.experiment import ExperimentError, collect_pools
+    from locodata.paper.pipeline import ExperimentError, collect_pools
 
     scale = scale_named("demo", flat_episodes=1, flat_seconds=0.2)
     cells = {"flat": ["go1"], "stair": []}
@@ -123,7 +123,7 @@ def test_a_pool_from_other_settings_is_refused_with_the_way_out(tmp_path):
 
 
 def test_speed_error_does_not_let_opposite_errors_cancel():
-    from locodata.sim.eval_results import EpisodeRecord
+    from locodata.eval.results import EpisodeRecord
 
     def episode(vx):
         return EpisodeRecord(robot="go1", terrain="flat", episode=0, seed=0,

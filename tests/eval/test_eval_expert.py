@@ -9,8 +9,8 @@ import json
 import numpy as np
 import pytest
 
-from locodata.sim.eval_results import EvalResults
-from locodata.sim.evaluate import default_seconds, evaluate
+from locodata.eval.evaluate import default_seconds, evaluate
+from locodata.eval.results import EvalResults
 
 
 @pytest.fixture(scope="module")
@@ -115,7 +115,7 @@ def test_a_robot_or_terrain_named_twice_is_evaluated_once():
 
 
 def test_a_speed_range_is_refused_with_a_clear_error():
-    from locodata.sim.evaluate import EvalError
+    from locodata.eval.evaluate import EvalError
 
     with pytest.raises(EvalError, match="command_vx must be a number"):
         evaluate("expert", robots="go1", terrains="flat", command_vx="0.8:1.2", seconds=0.2)
@@ -123,7 +123,7 @@ def test_a_speed_range_is_refused_with_a_clear_error():
 
 def test_commands_note_keeps_each_speed_next_to_its_own_time_limit():
     """Experts that clamp differently give one terrain two commands (the crawl and the trot)."""
-    from locodata.sim.eval_results import CellResult
+    from locodata.eval.results import CellResult
 
     cells = [CellResult(robot=robot, terrain="stairs:0.17", role="", label="", command=[vx, 0, 0],
                         command_source=f"--command-vx, clamped to the {name} expert's range",

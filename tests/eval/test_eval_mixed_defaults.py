@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from locodata.sim.experiment import SCALES, scale_named, training_layout
-from locodata.synthetic import make_synthetic_dataset
+from locodata.dataset.synthetic import make_synthetic_dataset
+from locodata.paper.pipeline import SCALES, scale_named, training_layout
 
 
 def test_every_scale_trains_on_the_applied_action_history():

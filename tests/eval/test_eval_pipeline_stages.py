@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from locodata.sim.experiment import DEMO_SETTING, Reporter, run_pipeline, scale_named
-from locodata.sim.stage_keys import STAGE_FILE, StageMismatchError
+from locodata.paper.pipeline import DEMO_SETTING, Reporter, run_pipeline, scale_named
+from locodata.paper.stage_keys import STAGE_FILE, StageMismatchError
 
 
 class _Log(Reporter):
@@ -62,9 +62,9 @@ def test_a_rerun_with_another_protocol_is_refused_at_the_evaluation(finished):
 
 def test_the_training_stage_key_ignores_the_schedule_under_the_constant_rate():
     pytest.importorskip("torch")
-    from locodata.bc.train import TrainConfig
+    from locodata.bc.training.trainer import TrainConfig
 
-    from locodata.sim.experiment import stage_config
+    from locodata.paper.pipeline import stage_config
 
     constant = stage_config(TrainConfig(data="d", out="o", threads=1))
     # the keys of runs made before the schedule existed: no schedule fields, no paths/threads

@@ -5,9 +5,9 @@ from __future__ import annotations
 import matplotlib  # noqa: F401 - the plots extra (in dev) must be installed
 import pytest
 
-from locodata.sim.eval_results import EvalResults
-from locodata.sim.evaluate import evaluate
-from locodata.sim.plots import plot_gait, plot_table, terrain_slug, write_plots
+from locodata.eval.evaluate import evaluate
+from locodata.eval.plots import plot_gait, plot_table, terrain_slug, write_plots
+from locodata.eval.results import EvalResults
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

@@ -7,7 +7,7 @@ import pytest
 import torch  # the bc extra (in dev) must be installed
 from tests_eval_helpers import TINY_WINDOW
 
-from locodata.sim.evaluate import commands_by_skill, evaluate, roles_of
+from locodata.eval.evaluate import commands_by_skill, evaluate, roles_of
 
 
 @pytest.fixture(scope="module")
@@ -90,7 +90,7 @@ def test_exported_backends_run_the_same_episodes(tiny_run, tmp_path, monkeypatch
 
     from locodata.bc import export_native, export_onnx
 
-    from locodata.sim.evaluate import EvalError
+    from locodata.eval.evaluate import EvalError
 
     run = tmp_path / "run"
     shutil.copytree(tiny_run, run)
@@ -102,7 +102,7 @@ def test_exported_backends_run_the_same_episodes(tiny_run, tmp_path, monkeypatch
                  attention="none", backend="jax")
     export_native(run)
     export_onnx(run)
-    from locodata.bc.policy import Policy
+    from locodata.bc.deploy.policy import Policy
 
     loaded, load = [], Policy.load.__func__
     monkeypatch.setattr(Policy, "load", classmethod(

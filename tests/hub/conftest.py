@@ -35,7 +35,7 @@ def _isolated_cache(tmp_path, monkeypatch):
 @pytest.fixture(scope="session")
 def pool(tmp_path_factory) -> Path:
     """A small synthetic dataset with several shards (read-only: copy before modifying)."""
-    from locodata.synthetic import make_synthetic_dataset
+    from locodata.dataset.synthetic import make_synthetic_dataset
 
     root = tmp_path_factory.mktemp("pool") / "pool"
     make_synthetic_dataset(root, robots=["go1", "b2", "aliengo"], terrains=["flat", "stairs:0.13"],

@@ -11,10 +11,10 @@ import pyarrow.parquet as pq
 
 def make_view(source: Path, out: Path, robot: str) -> Path:
     """A hand-built view of ``source``'s episodes of ``robot`` (shards stay in the source)."""
-    from locodata.io import EPISODES_NAME, MANIFEST_NAME, atomic_write_bytes, sha256_bytes
-    from locodata.models import Counts, FileInfo, Manifest, Provenance, SourceRef
-    from locodata.reader import load_manifest
-    from locodata.tables import EPISODE_SCHEMA
+    from locodata.dataset.reader import load_manifest
+    from locodata.format.files import EPISODES_NAME, MANIFEST_NAME, atomic_write_bytes, sha256_bytes
+    from locodata.format.models import Counts, FileInfo, Manifest, Provenance, SourceRef
+    from locodata.format.tables import EPISODE_SCHEMA
 
     src = load_manifest(source / MANIFEST_NAME)
     episodes = pq.read_table(source / EPISODES_NAME)

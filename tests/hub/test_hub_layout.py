@@ -14,14 +14,14 @@ import yaml
 from huggingface_hub.hf_api import RepoFile
 
 import locodata
-from locodata.publish import PublishError, publish_files
-from locodata.publish_hub import (
+from locodata.publish.hub import (
     HubTarget,
     entry_from_repo_file,
     git_blob_sha1,
     parse_hf_uri,
     plan_hub_operations,
 )
+from locodata.publish.release import PublishError, publish_files
 
 
 @pytest.fixture(scope="module")

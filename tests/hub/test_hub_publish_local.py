@@ -13,7 +13,7 @@ from hub_helpers import make_view
 import locodata
 from locodata.cli import main
 from locodata.errors import FormatError
-from locodata.publish import JOURNAL_NAME, PublishError
+from locodata.publish.release import JOURNAL_NAME, PublishError
 
 
 def _same_frames(a, b) -> None:
@@ -49,7 +49,7 @@ def test_second_publish_uploads_nothing(pool, tmp_path):
 
 
 def test_interrupted_publish_resumes(pool, tmp_path, monkeypatch):
-    pub = importlib.import_module("locodata.publish")  # the name locodata.publish is the function
+    pub = importlib.import_module("locodata.publish.release")
 
     out = tmp_path / "published"
     real_upload = pub._upload
@@ -89,7 +89,7 @@ def test_damaged_target_file_is_reuploaded(pool, tmp_path):
 
 
 def test_republish_after_append_deletes_stale_shards(pool, tmp_path):
-    from locodata.synthetic import make_synthetic_dataset
+    from locodata.dataset.synthetic import make_synthetic_dataset
 
     src = tmp_path / "src"
     shutil.copytree(pool, src)
@@ -157,8 +157,8 @@ def test_cli_publish_and_refusal(pool, tmp_path, capsys):
 
 
 def test_composed_setting_view_publishes_with_its_role_table(tmp_path):
-    from locodata import composer
-    from locodata.synthetic import make_synthetic_dataset
+    from locodata.compose import composer
+    from locodata.dataset.synthetic import make_synthetic_dataset
 
     make_synthetic_dataset(tmp_path / "pool", robots=["go1", "stoch3", "aliengo"],
                            terrains=["flat", "stairs:0.13", "stairs:0.17"], episodes_per_group=2,

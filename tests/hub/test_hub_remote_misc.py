@@ -12,8 +12,8 @@ import pytest
 from hub_helpers import make_view
 
 import locodata
+from locodata.dataset.remote import locator_of
 from locodata.errors import FormatError
-from locodata.remote import locator_of
 
 
 class _QuietHandler(SimpleHTTPRequestHandler):

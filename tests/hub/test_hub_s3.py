@@ -11,9 +11,9 @@ import s3fs
 
 import locodata
 from locodata.cli import main
+from locodata.dataset.remote import locator_of, open_remote, prefetch
 from locodata.errors import FormatError
-from locodata.publish import PublishError
-from locodata.remote import locator_of, open_remote, prefetch
+from locodata.publish.release import PublishError
 
 
 def _publish(pool, s3, prefix="pool"):
@@ -105,7 +105,7 @@ def test_corrupted_or_missing_remote_shard_is_named(pool, s3, tmp_path):
 
 def test_interrupted_s3_publish_resumes_and_is_invisible(pool, s3, tmp_path, monkeypatch):
     options, bucket, log, fs = s3
-    pub = importlib.import_module("locodata.publish")
+    pub = importlib.import_module("locodata.publish.release")
     real_upload = pub._upload
     done = []
 

@@ -28,7 +28,7 @@ ROBOTS = ("go1", "aliengo", "b2")
 
 def frame_bytes(features) -> int:
     """Bytes of one frame as stored uncompressed: features plus the index/flag columns."""
-    from locodata.features import FRAME_COLUMNS
+    from locodata.format.features import FRAME_COLUMNS
 
     return sum(s.width * np.dtype(s.dtype).itemsize for s in {**FRAME_COLUMNS,
                                                               **features}.values())
@@ -60,7 +60,7 @@ def write(out: Path, gb: float, *, commit_every: int = 200, start: int = 0) -> d
     """Write episodes until the dataset holds ``gb`` GB of frame data (resumable: appends)."""
     import locodata
     from locodata import robots as registry
-    from locodata.features import REQUIRED_FEATURES
+    from locodata.format.features import REQUIRED_FEATURES
 
     specs = [registry.get(r) for r in ROBOTS]
     per_episode = frame_bytes(REQUIRED_FEATURES) * EPISODE_FRAMES
@@ -86,7 +86,7 @@ def write(out: Path, gb: float, *, commit_every: int = 200, start: int = 0) -> d
 def stream(root: Path, group_mb: float, *, batch_size: int = 64, window: int = 100) -> dict:
     """Every frame through the loader, a group of episodes at a time; checks what it reads."""
     import locodata
-    from locodata.loader import Loader
+    from locodata.dataset.loader import Loader
 
     started = time.perf_counter()
     ds = locodata.open(root)

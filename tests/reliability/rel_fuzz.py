@@ -32,8 +32,8 @@ from rel_mutate import (
 from rel_sandbox import Outcome, Sandbox
 from rel_templates import Template
 
-from locodata.io import sha256_bytes
-from locodata.tables import SHARD_EPISODES_KEY
+from locodata.format.files import sha256_bytes
+from locodata.format.tables import SHARD_EPISODES_KEY
 
 FILE_WORDS = ("locodata.json", "episodes.parquet", "stats.json", "shard-", "data/", "meta/",
               "info.json", ".mcap", ".yaml", ".json", ".parquet")

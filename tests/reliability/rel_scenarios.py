@@ -26,7 +26,7 @@ def build_sources(root: Path) -> dict[str, Path]:
     """The read-only inputs of every scenario (built once)."""
     from locodata.converters.lerobot import to_lerobot
 
-    from locodata.synthetic import make_synthetic_dataset
+    from locodata.dataset.synthetic import make_synthetic_dataset
 
     root.mkdir(parents=True, exist_ok=True)
     pool = root / "pool"

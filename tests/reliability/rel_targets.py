@@ -47,7 +47,7 @@ def _digest(ds: Any) -> tuple[str, bool]:
 def read_dataset(path: str) -> dict[str, Any]:
     """Open a dataset and read everything a trainer would: episodes, stats, loader batches."""
     import locodata
-    from locodata.loader import Loader
+    from locodata.dataset.loader import Loader
 
     ds = locodata.open(path)
     digest, structure_ok = _digest(ds)
@@ -92,13 +92,13 @@ def import_mcap(src: str, out: str, mapping: str | None = None) -> dict[str, Any
 
 
 def load_robot_spec(path: str) -> str:
-    from locodata.models import RobotSpec
+    from locodata.format.models import RobotSpec
 
     return RobotSpec.from_file(path).id
 
 
 def load_setting(path: str) -> str:
-    from locodata.settings import resolve_setting
+    from locodata.compose.settings import resolve_setting
 
     return resolve_setting(path).name
 
@@ -113,7 +113,7 @@ def load_lerobot_mapping(path: str) -> str:
 
 
 def load_mcap_mapping(path: str) -> str:
-    from locodata.converters.mcap_mapping import load_mapping
+    from locodata.converters.mcap.mapping import load_mapping
 
     return ",".join(sorted(load_mapping(path).features))
 

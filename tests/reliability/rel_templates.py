@@ -17,7 +17,7 @@ import numpy as np
 import yaml
 from rel_mutate import BYTES_KINDS, JSON_KINDS, dump_json, mutate_bytes, mutate_json
 
-from locodata.synthetic import make_synthetic_dataset
+from locodata.dataset.synthetic import make_synthetic_dataset
 
 MCAP_KINDS = tuple(f"meta_json:{k}" for k in JSON_KINDS) + tuple(
     f"msg_bytes:{k}" for k in ("truncate", "bitflip", "random", "empty", "append")) + (
@@ -90,7 +90,7 @@ def build_mcap_templates(dataset: Path, root: Path) -> dict[str, Template]:
 
 def build_rosbag_template(root: Path) -> Template:
     """A 1 s rosbag2-style recording written by mcap-ros2-support, and its topic mapping."""
-    from locodata.converters.mcap_schemas import ros2_msgdef
+    from locodata.converters.mcap.schemas import ros2_msgdef
     from mcap_ros2.writer import Writer
 
     import locodata

@@ -23,7 +23,7 @@ from locodata.errors import FormatError
 EPISODES_PER_WRITER = 12
 WRITER = """
 import sys, numpy as np, locodata
-from locodata.features import REQUIRED_FEATURES
+from locodata.format.features import REQUIRED_FEATURES
 root, wid, n = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 with locodata.DatasetWriter(root, robots=["go1"], mode="append", shard_size_mb=0.05) as w:
     for k in range(n):
@@ -38,7 +38,7 @@ with locodata.DatasetWriter(root, robots=["go1"], mode="append", shard_size_mb=0
 
 
 def expected_frames(tag: int) -> dict[str, np.ndarray]:
-    from locodata.features import REQUIRED_FEATURES
+    from locodata.format.features import REQUIRED_FEATURES
 
     length = 5 + (tag * 7) % 23
     rng = np.random.default_rng(tag)
@@ -95,7 +95,7 @@ def test_two_writers_and_a_reader(tmp_path):
 COLLECT_PAUSED = """
 import sys, time
 from pathlib import Path
-from locodata.sim.collect import collect
+from locodata.collect.collection import collect
 out, gate = sys.argv[1], Path(sys.argv[2])
 def hold(summary, result):
     if summary.episodes == 1:
@@ -134,7 +134,7 @@ def test_a_second_collector_is_refused_and_nothing_is_duplicated(tmp_path):
 
 def test_collect_refusal_message_is_one_line(tmp_path, capsys):
     from locodata.cli import main
-    from locodata.sim.collect import RUN_LOCK_NAME
+    from locodata.collect.collection import RUN_LOCK_NAME
 
     out = tmp_path / "busy"
     out.mkdir()
@@ -155,7 +155,7 @@ def test_collect_refusal_message_is_one_line(tmp_path, capsys):
 def test_reader_opened_before_a_compaction_gets_a_clear_error(tmp_path):
     """A writer's close() merges small shards and deletes them; a reader that opened the old
     manifest is told to reopen (not that the dataset is damaged), and reopening works."""
-    from locodata.synthetic import make_synthetic_dataset
+    from locodata.dataset.synthetic import make_synthetic_dataset
 
     root = tmp_path / "ds"
     make_synthetic_dataset(root, robots=("go1",), terrains=("flat",), episodes_per_group=6,

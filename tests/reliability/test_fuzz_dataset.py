@@ -43,7 +43,7 @@ def test_oracle_catches_a_silent_corruption(sandbox, dataset_template, work, mon
     """The oracle itself can fail: a reader that hides a LocoDataError is reported."""
     import rel_fuzz
 
-    from locodata.tables import SHARD_EPISODES_KEY  # noqa: F401  (same imports as the worker)
+    from locodata.format.tables import SHARD_EPISODES_KEY  # noqa: F401  (same imports as the worker)
 
     case = Case("locodata.json", "truncate", 1)
     fake = rel_fuzz.Outcome("crash", error_type="KeyError", message="'x'")

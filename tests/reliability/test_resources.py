@@ -44,8 +44,8 @@ def test_compaction_bounds_shards_by_their_size_in_memory(tmp_path):
     import numpy as np
 
     import locodata
-    from locodata.features import REQUIRED_FEATURES
-    from locodata.writer import frame_row_bytes
+    from locodata.dataset.writer import frame_row_bytes
+    from locodata.format.features import REQUIRED_FEATURES
 
     root = tmp_path / "zeros"
     with locodata.DatasetWriter(root, robots=["go1"], shard_size_mb=0.5, commit_every=1) as w:

@@ -25,7 +25,7 @@ import pytest
 
 import locodata
 from locodata.errors import StorageError
-from locodata.features import REQUIRED_FEATURES
+from locodata.format.features import REQUIRED_FEATURES
 
 ROOT = hasattr(os, "geteuid") and os.geteuid() == 0
 
@@ -107,7 +107,7 @@ def test_writer_disk_full_real(tmp_path):
 
 def test_writer_disk_full_injected(tmp_path, monkeypatch):
     """ENOSPC from fsync on the 10th durable write (works without root)."""
-    import locodata.io as io_module
+    import locodata.format.files as io_module
 
     calls = {"n": 0}
     real_fsync = os.fsync
@@ -128,7 +128,7 @@ def test_writer_disk_full_injected(tmp_path, monkeypatch):
 
 @pytest.fixture(scope="module")
 def pool(tmp_path_factory):
-    from locodata.synthetic import make_synthetic_dataset
+    from locodata.dataset.synthetic import make_synthetic_dataset
 
     root = tmp_path_factory.mktemp("storage") / "pool"
     make_synthetic_dataset(root, robots=("go1", "b2"), terrains=("flat", "stairs:0.13"),

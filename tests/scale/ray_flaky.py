@@ -12,8 +12,8 @@ import json
 import os
 from pathlib import Path
 
-from locodata.sim.experts import register_expert
-from locodata.sim.experts.trot import TrotExpert
+from locodata.experts import register_expert
+from locodata.experts.trot.expert import TrotExpert
 
 
 def flaky_dir() -> Path:

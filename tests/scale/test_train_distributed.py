@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 import safetensors  # noqa: F401 - the bc extra (in dev) must be installed
 import torch
-from locodata.bc import distributed as dd
 from locodata.bc.checkpoint import load_tensors
-from locodata.bc.train import TrainConfig, Trainer
+from locodata.bc.training import distributed as dd
+from locodata.bc.training.trainer import TrainConfig, Trainer
 
 from locodata.errors import LocoDataError
 
@@ -23,7 +23,7 @@ STEPS, BATCH, SEED = 3, 5, 2  # batch 5 over 2 ranks: 3 + 2 episodes, unequal fr
 
 @pytest.fixture(scope="module")
 def ds(tmp_path_factory):
-    from locodata.synthetic import make_synthetic_dataset
+    from locodata.dataset.synthetic import make_synthetic_dataset
 
     return make_synthetic_dataset(tmp_path_factory.mktemp("scale") / "ds", robots=["go1", "b2"],
                                   terrains=["flat"], episodes_per_group=4, length=(30, 90),

@@ -10,7 +10,7 @@ import pytest
 def write_user_mjcf(path, rename: dict[str, str], *, keep_floor: bool = False) -> str:
     """Go1's generated model saved as a plain user MJCF (no actuators, sensors or sites, and
     no floor unless ``keep_floor``) with the joints renamed by ``rename``; returns the path."""
-    from locodata.sim.model import build_spec
+    from locodata.sim.robot_model import build_spec
 
     spec, _, _, _ = build_spec("go1", "flat")
     for element in [*spec.actuators, *spec.sensors, *spec.sites]:

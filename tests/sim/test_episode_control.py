@@ -8,9 +8,10 @@ import pytest
 pytest.importorskip("mujoco")
 pytest.importorskip("numba")
 
-from locodata.sim import LocoEnv, make_expert  # noqa: E402
-from locodata.sim.episode_control import EpisodeRecorder, run_expert_episode  # noqa: E402
-from locodata.sim.experts.base import Expert  # noqa: E402
+from locodata.experts import make_expert  # noqa: E402
+from locodata.experts.base import Expert  # noqa: E402
+from locodata.experts.episode_control import EpisodeRecorder, run_expert_episode  # noqa: E402
+from locodata.sim import LocoEnv  # noqa: E402
 
 
 class _Recorder(EpisodeRecorder):

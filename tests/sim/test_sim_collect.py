@@ -9,8 +9,8 @@ import pytest
 
 import locodata
 from locodata.cli import main
-from locodata.features import PRIVILEGED_FEATURE_NAMES
-from locodata.sim.collect import collect, episode_seed
+from locodata.collect.collection import collect, episode_seed
+from locodata.format.features import PRIVILEGED_FEATURE_NAMES
 
 ARGS = dict(robots="go1,b2", terrains="flat", episodes=2, seconds=1.0, pushes=True)
 
@@ -165,7 +165,7 @@ def test_kill_loses_at_most_in_flight_episodes_and_resume_completes(reference, t
 
 def test_mjcf_without_the_expected_joints_writes_nothing(tmp_path, user_mjcf):
     from locodata import robots
-    from locodata.models import ModelSource
+    from locodata.format.models import ModelSource
 
     path = user_mjcf({"RR_knee": "rear_right_knee"}, keep_floor=True)
     robot = robots.get("go1").model_copy(update={
@@ -182,7 +182,7 @@ def test_killed_collector_releases_the_run_lock_at_once(tmp_path):
     import fcntl
     import os
 
-    from locodata.sim.collect import RUN_LOCK_NAME
+    from locodata.collect.collection import RUN_LOCK_NAME
 
     target = tmp_path / "killed"
     argv = ["collect", "--robots", "go1", "--terrains", "flat", "--episodes", "6",

@@ -10,8 +10,8 @@ import pytest
 
 import locodata
 from locodata.cli import main
-from locodata.sim.collect import collect, make_config
-from locodata.sim.collect_config import CollectConfig
+from locodata.collect.collection import collect, make_config
+from locodata.collect.config import CollectConfig
 
 MIXED = dict(robots="go1", terrains="flat,stairs:0.13", episodes=1, seconds=0.5)
 
@@ -231,7 +231,7 @@ def test_the_crawl_records_the_speed_it_walks_at_and_old_crawl_runs_do_not_resum
 def test_a_run_whose_episodes_ran_other_expert_params_does_not_resume(tmp_path, monkeypatch):
     """The fingerprint holds each cell's expert parameters; runs stored before it did are
     compared with what their episodes recorded (a session-8 crawl had no episode search)."""
-    from locodata.sim.experts.stairs import StairsExpert
+    from locodata.experts.crawl.expert import StairsExpert
 
     args = dict(robots="go1", terrains="stairs:0.17", episodes=2, seconds=0.5, seed=1)
     config = make_config(**args)

@@ -10,9 +10,9 @@ import mujoco
 import pytest
 
 import locodata
+from locodata.collect.collection import ResumeMismatchError, collect
 from locodata.errors import SelectionError
-from locodata.sim.collect import ResumeMismatchError, collect
-from locodata.sim.model import DECIMATION, SIM_DT, simulator_record
+from locodata.sim.robot_model import DECIMATION, SIM_DT, simulator_record
 
 ARGS = dict(robots="go1", terrains="flat", episodes=1, seconds=0.3)
 
@@ -51,7 +51,7 @@ def test_resume_refuses_a_pool_of_another_engine_release(tmp_path, monkeypatch):
 
 
 def test_reproduce_does_not_reuse_a_pool_recorded_under_another_engine(tmp_path, monkeypatch):
-    from locodata.sim.experiment import ExperimentError, Reporter, collect_pools, scale_named
+    from locodata.paper.pipeline import ExperimentError, Reporter, collect_pools, scale_named
 
     scale = scale_named("demo", flat_episodes=1, flat_seconds=0.2)
     cells = {"flat": ["go1"], "stair": []}
@@ -64,7 +64,7 @@ def test_reproduce_does_not_reuse_a_pool_recorded_under_another_engine(tmp_path,
 
 
 def test_reproduce_keys_its_evaluations_on_the_engine(monkeypatch):
-    from locodata.sim import experiment
+    from locodata.paper import pipeline as experiment
 
     class Stop(Exception):
         pass

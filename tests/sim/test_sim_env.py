@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from locodata.errors import LocoDataError
-from locodata.features import OPTIONAL_FEATURES, PRIVILEGED_FEATURE_NAMES, REQUIRED_FEATURES
-from locodata.sim import ENV_ID, LocoEnv, make_expert
+from locodata.experts import make_expert
+from locodata.format.features import OPTIONAL_FEATURES, PRIVILEGED_FEATURE_NAMES, REQUIRED_FEATURES
+from locodata.sim import ENV_ID, LocoEnv
 from locodata.sim.kernels import FRAME_SLICES
 
 OBS = ("joint_pos", "joint_vel", "projected_gravity", "base_ang_vel", "command")

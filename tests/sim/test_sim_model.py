@@ -8,8 +8,8 @@ import pytest
 
 from locodata import robots
 from locodata.errors import RobotError
-from locodata.models import ModelSource
-from locodata.sim.model import (
+from locodata.format.models import ModelSource
+from locodata.sim.robot_model import (
     LEG_MASS_FRACTION,
     TRUNK_MASS_FRACTION,
     build_model,

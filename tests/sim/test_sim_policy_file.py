@@ -9,9 +9,9 @@ import pytest
 import torch
 
 from locodata import robots
-from locodata.sim import LocoEnv, make_expert
-from locodata.sim.experts import ExpertError
-from locodata.sim.experts.policy_file import ADAPTERS, TYPE_MAJOR, PolicyFileExpert
+from locodata.experts import ExpertError, make_expert
+from locodata.experts.policy_file import ADAPTERS, TYPE_MAJOR, PolicyFileExpert
+from locodata.sim import LocoEnv
 
 
 def linear_onnx(path, weight, bias):

@@ -8,7 +8,7 @@ import pytest
 
 from locodata import robots
 from locodata.errors import TerrainError
-from locodata.sim.model import build_model
+from locodata.sim.robot_model import build_model
 from locodata.sim.terrains import START_X, check_feasible, make_terrain
 
 

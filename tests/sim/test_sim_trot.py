@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from locodata import robots
-from locodata.sim import LocoEnv, make_expert
-from locodata.sim.experts import _REGISTRY as EXPERTS
-from locodata.sim.experts import AUTO_EXPERTS, ExpertError, available_experts
-from locodata.sim.experts.trot import TrotExpert
+from locodata.experts import AUTO_EXPERTS, ExpertError, available_experts, make_expert
+from locodata.experts.registry import _REGISTRY as EXPERTS
+from locodata.experts.trot.expert import TrotExpert
+from locodata.sim import LocoEnv
 
 
 def walk(robot_id, vx, seconds, seed=0):
@@ -59,8 +59,8 @@ def test_auto_picks_trot_off_stairs_and_refuses_missing_stair_expert(monkeypatch
     go1 = robots.get("go1")
     assert make_expert("auto", go1, "flat").name == "trot"
     assert make_expert("auto", go1, "rough-slope:25").name == "trot"
-    monkeypatch.setitem(__import__("locodata.sim.experts", fromlist=["x"]).PLUGIN_MODULES,
-                        "stairs", "locodata.sim.experts.no_such_module")
+    monkeypatch.setitem(__import__("locodata.experts.registry", fromlist=["x"]).PLUGIN_MODULES,
+                        "stairs", "locodata.experts.no_such_module")
     monkeypatch.delitem(EXPERTS, "stairs", raising=False)
     assert AUTO_EXPERTS["stairs"] == "stairs"
     with pytest.raises(ExpertError, match="needs the built-in 'stairs' expert"):

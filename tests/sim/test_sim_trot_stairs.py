@@ -10,16 +10,17 @@ import pytest
 
 import locodata
 from locodata import robots
-from locodata.sim import LocoEnv, make_expert
-from locodata.sim.collect import collect
-from locodata.sim.experts.footing_kernel import (
+from locodata.collect.collection import collect
+from locodata.experts import make_expert
+from locodata.experts.trot.expert import TrotExpert
+from locodata.experts.trot.footing_kernel import (
     is_level,
     level_band,
     nearest_level_x,
     window_ground,
 )
-from locodata.sim.experts.trot import TrotExpert
-from locodata.sim.experts.trot_stairs import STAIRS_COMMAND_RANGE, StairGait, trot_climbs
+from locodata.experts.trot.stairs_mode import STAIRS_COMMAND_RANGE, StairGait, trot_climbs
+from locodata.sim import LocoEnv
 from locodata.sim.terrains import make_terrain
 
 
@@ -197,7 +198,7 @@ def test_collect_on_a_steep_ramp_runs_the_stairs_mode_with_the_trots_noise(tmp_p
 
 
 def test_without_level_ground_the_foothold_is_left_free():
-    from locodata.sim.experts import trot_kernel as K
+    from locodata.experts.trot import kernel as K
 
     env = LocoEnv("b2", "slope:25", command=(0.3, 0, 0), episode_seconds=12)
     expert = make_expert("trot", env.robot, env.terrain, stairs=True)
@@ -216,7 +217,7 @@ def test_without_level_ground_the_foothold_is_left_free():
 
 
 def test_a_commanded_turn_on_stairs_drags_the_heading_along():
-    from locodata.sim.experts import trot_kernel as K
+    from locodata.experts.trot import kernel as K
 
     env = LocoEnv("b2", "stairs:0.05", command=(0.2, 0.0, 0.6), episode_seconds=6)
     expert = make_expert("trot", env.robot, env.terrain)

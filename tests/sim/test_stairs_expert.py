@@ -10,13 +10,14 @@ pytest.importorskip("mujoco")
 pytest.importorskip("numba")
 
 from locodata import robots  # noqa: E402
-from locodata.sim import LocoEnv, make_expert  # noqa: E402
-from locodata.sim.experts.crawl_geometry import (  # noqa: E402
+from locodata.experts import make_expert  # noqa: E402
+from locodata.experts.crawl.geometry import (  # noqa: E402
     StairGeometry,
     project_into_triangle,
     triangle_margin,
 )
-from locodata.sim.experts.crawl_plan import CrawlPlanner, PlannerSettings  # noqa: E402
+from locodata.experts.crawl.plan import CrawlPlanner, PlannerSettings  # noqa: E402
+from locodata.sim import LocoEnv  # noqa: E402
 from locodata.sim.terrains import make_terrain  # noqa: E402
 
 
@@ -91,10 +92,10 @@ def test_support_triangle_helpers():
 
 
 def test_compiled_kernels_match_the_numpy_reference():
-    from locodata.sim.experts import crawl_kernels as K
-    from locodata.sim.experts.crawl_geometry import MassModel
-    from locodata.sim.experts.crawl_stance import stance_forces
-    from locodata.sim.experts.kinematics import LegKinematics
+    from locodata.experts.crawl import kernels as K
+    from locodata.experts.crawl.geometry import MassModel
+    from locodata.experts.crawl.stance import stance_forces
+    from locodata.experts.kinematics import LegKinematics
 
     robot = robots.get("stoch3")
     legs = LegKinematics(robot)
@@ -127,9 +128,9 @@ def test_compiled_kernels_match_the_numpy_reference():
 def test_compiled_step_helpers_match_independent_references():
     import mujoco
 
-    from locodata.sim.experts import crawl_kernels as K
-    from locodata.sim.experts.crawl_geometry import MassModel, support_margin
-    from locodata.sim.experts.kinematics import LegKinematics
+    from locodata.experts.crawl import kernels as K
+    from locodata.experts.crawl.geometry import MassModel, support_margin
+    from locodata.experts.kinematics import LegKinematics
 
     robot = robots.get("go1")
     legs = LegKinematics(robot)
@@ -183,7 +184,7 @@ def test_compiled_step_helpers_match_independent_references():
 
 
 def test_rule_pose_keeps_every_leg_in_reach():
-    from locodata.sim.experts.crawl_pose_kernel import reach_interval, rule_pose
+    from locodata.experts.crawl.pose_kernel import reach_interval, rule_pose
 
     robot = robots.get("go1")
     terrain = make_terrain("stairs:0.17")  # first riser at x = 1.0
@@ -219,7 +220,7 @@ def test_rule_only_expert_climbs_13cm_stairs():
 
 
 def test_rollout_reproduces_the_real_episode_from_the_privileged_state():
-    from locodata.sim.experts.crawl_predict import RolloutPredictor
+    from locodata.experts.crawl.predict import RolloutPredictor
 
     env = LocoEnv("aliengo", "stairs:0.17", command=(0.2, 0.0, 0.0), episode_seconds=20.0)
     expert = make_expert("stairs", env.robot, env.terrain, predict=False)
@@ -297,7 +298,7 @@ def test_spread_limit_keeps_the_front_foothold_near_the_rear_feet():
 
 def _runner_episode(seed: int, seconds: float, noise: float = 0.0, **params):
     """A Go1 17 cm crawl episode driven as the runners drive it (the search can rewind)."""
-    from locodata.sim.episode_control import EpisodeRecorder, run_expert_episode
+    from locodata.experts.episode_control import EpisodeRecorder, run_expert_episode
 
     env = LocoEnv("go1", "stairs:0.17", command=(0.05, 0.0, 0.0), episode_seconds=seconds,
                   action_noise=noise)
@@ -315,8 +316,8 @@ def _runner_episode(seed: int, seconds: float, noise: float = 0.0, **params):
 
 def test_episode_search_recovers_where_the_rule_falls_and_the_episode_replays(tmp_path):
     import locodata
-    from locodata.sim.collect import collect
-    from locodata.sim.collect_config import episode_seed
+    from locodata.collect.collection import collect
+    from locodata.collect.config import episode_seed
     from locodata.sim.replay import check_replay
 
     seed = episode_seed(0, "go1", "stairs:0.17", 0)  # the episode collect runs below
@@ -339,7 +340,7 @@ def test_episode_search_recovers_where_the_rule_falls_and_the_episode_replays(tm
 
 
 def test_episode_search_backs_up_a_leg_step_when_every_candidate_fails(monkeypatch):
-    from locodata.sim.experts import crawl_search
+    from locodata.experts.crawl import search as crawl_search
 
     def run(seed=39, seconds=60.0, **params):
         return _runner_episode(seed, seconds, **params)[0]
@@ -367,7 +368,7 @@ def test_episode_search_backs_up_a_leg_step_when_every_candidate_fails(monkeypat
 def test_compiled_tick_gives_the_python_phase_machine_s_actions(monkeypatch):
     """Ordinary steps run in one compiled call (sense, phase check, action); the episode is
     the one the Python phase machine gives, bit for bit, and most steps take the fast path."""
-    from locodata.sim.experts.stairs import StairsExpert
+    from locodata.experts.crawl.expert import StairsExpert
 
     def run(use_frame: bool):
         env = LocoEnv("go1", "stairs:0.17", command=(0.05, 0.0, 0.0), episode_seconds=12.0,

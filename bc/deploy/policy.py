@@ -1,0 +1,361 @@
+"""Run a trained policy online: raw robot signals in, action out, one control step at a time.
+
+Example (driving an environment at 50 Hz)::
+
+    policy = Policy.load("runs/a")    # or backend="onnx" / "numba" after `locodata export`
+    policy.reset()
+    obs = env.reset()
+    while True:
+        action = policy.step({
+            "joint_pos": obs["joint_pos"],           # (12,) rad
+            "joint_vel": obs["joint_vel"],           # (12,) rad/s
+            "projected_gravity": obs["projected_gravity"],   # (3,)
+            "base_ang_vel": obs["base_ang_vel"],     # (3,) rad/s
+            "command": obs["command"],               # (3,) vx, vy, wz
+        })                                           # -> (12,) (q_target - q_default) / scale
+        obs = env.step(action)
+
+The policy remembers its own previous actions (the layout's ``a_{t-1}``, ``a_{t-2}``) and both
+attention histories; call :meth:`Policy.reset` at every episode start. Every array may carry a
+leading ``[N]`` dimension to drive ``N`` environments at once (``Policy.load(run, num_envs=N)``;
+``reset(env_ids)`` resets some of them). A ready layout vector (``[D]`` or ``[N, D]``, raw, not
+normalised) is accepted instead of the dict.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from locodata.bc import checkpoint as ck
+
+from locodata.errors import LocoDataError, require
+from locodata.format.layouts import ROBOT_ENCODING, Layout
+from locodata.format.models import RobotSpec
+
+BACKENDS = ("torch", "onnx", "numba")
+
+
+class ObservationBuilder:
+    """Builds a layout's raw observation vector online from per-step signals.
+
+    Lagged terms read this builder's own history (zero before the episode start, as in
+    :meth:`Layout.compute`); ``action`` terms read the actions passed to :meth:`record_action`.
+
+    Args:
+        layout: the observation layout.
+        widths: width of every term (``layout.widths(features)``).
+        robot: needed for ``robot_encoding`` and ``relative_to_default`` terms.
+        num_envs: N.
+    """
+
+    def __init__(self, layout: Layout, widths: Sequence[int], robot: RobotSpec | None = None,
+                 num_envs: int = 1) -> None:
+        self.layout, self.widths, self.num_envs = layout, list(widths), num_envs
+        self.dim = sum(self.widths)
+        needs_robot = [t.label for t in layout.terms
+                       if t.feature == ROBOT_ENCODING or t.relative_to_default]
+        if needs_robot and robot is None:
+            raise LocoDataError(f"layout '{layout.name}' needs the robot ({needs_robot[0]}):"
+                                " pass robot=... to Policy.load")
+        for t in layout.terms:
+            if t.feature == "action" and t.lag == 0:
+                raise LocoDataError(f"layout '{layout.name}': the current action cannot be an"
+                                    " input")
+        self.robot = robot
+        self.width_of: dict[str, int] = {}
+        self.max_lag: dict[str, int] = {}
+        for t, w in zip(layout.terms, self.widths, strict=True):
+            if t.feature != ROBOT_ENCODING:
+                self.width_of[t.feature] = w
+                self.max_lag[t.feature] = max(self.max_lag.get(t.feature, 0), t.lag)
+        self.signals = [f for f in self.width_of if f != "action"]
+        # newest last; signals keep lag+1 frames (the current one), actions keep lag frames
+        self.history = {
+            f: np.zeros((num_envs, self.max_lag[f] + (f != "action"), w), np.float32)
+            for f, w in self.width_of.items() if self.max_lag[f] > 0
+        }
+        default = np.asarray(robot.default_joint_pos, np.float32) if robot is not None else None
+        # per term, in column order: (feature or None, lagged frame or None, lag, offset,
+        # constant [N, w] or None); one concatenate writes the vector. A lagged frame is a view
+        # into its history, which is only ever updated in place.
+        self._plan: list[tuple[str | None, np.ndarray | None, int, Any, np.ndarray | None]] = []
+        for t in layout.terms:
+            offset = default if t.relative_to_default else None
+            if t.feature == ROBOT_ENCODING:
+                const = np.repeat(np.asarray(robot.encoding(), np.float32)[None], num_envs, 0)
+                self._plan.append((None, None, 0, None, const))
+            elif t.lag == 0:
+                self._plan.append((t.feature, None, 0, offset, None))
+            else:
+                h = self.history[t.feature]
+                index = h.shape[1] - (t.lag if t.feature == "action" else t.lag + 1)
+                self._plan.append((t.feature, h[:, index], t.lag, offset, None))
+        self._pushed = [f for f in self.signals if f in self.history]  # lagged signals
+        self.count = np.zeros(num_envs, np.int64)
+        # min(count) as a Python int; once it reaches the largest lag no term is masked any more
+        # and ``count`` is left alone until a reset (it only matters below that lag)
+        self._young = 0
+        self._max_lag = max((lag for _, _, lag, _, _ in self._plan), default=0)
+
+    def reset(self, env_ids: Sequence[int] | np.ndarray | None = None) -> None:
+        idx = slice(None) if env_ids is None else np.asarray(env_ids)
+        for h in self.history.values():
+            h[idx] = 0.0
+        self.count[idx] = 0
+        self._young = 0
+
+    def skip(self) -> None:
+        """Count a step whose observation came ready-made (not built here)."""
+        if self._young < self._max_lag:
+            self.count += 1
+        self._young += 1
+
+    def _signal(self, obs: Mapping[str, Any], name: str) -> np.ndarray:
+        x = obs.get(name)
+        if x is None:
+            raise LocoDataError(f"obs_raw lacks '{name}' (the layout '{self.layout.name}' needs:"
+                                f" {', '.join(self.signals)})")
+        x = np.asarray(x, np.float32)
+        w = self.width_of[name]
+        if x.shape == (w,) and self.num_envs == 1:
+            return x[None]
+        if x.shape != (self.num_envs, w):
+            want = f"({w},)" if self.num_envs == 1 else f"({self.num_envs}, {w})"
+            raise LocoDataError(f"obs_raw['{name}'] has shape {x.shape}, expected {want}")
+        return x
+
+    def build(self, obs: Mapping[str, Any]) -> np.ndarray:
+        """Push this step's signals and return the raw layout vectors ``[N, D]`` (a new array)."""
+        return self.build_into(obs, np.empty((self.num_envs, self.dim), np.float32))
+
+    def build_into(self, obs: Mapping[str, Any], out: np.ndarray) -> np.ndarray:
+        """:meth:`build` into ``out [N, D]`` (float32, C order), a buffer that may be reused."""
+        now = {f: self._signal(obs, f) for f in self.signals}  # all checked before any push
+        for f in self._pushed:
+            h = self.history[f]
+            h[:, :-1] = h[:, 1:]
+            h[:, -1] = now[f]
+        young = self._young
+        pieces = []
+        for f, frame, lag, offset, const in self._plan:
+            if const is not None:
+                pieces.append(const)
+                continue
+            val = now[f] if frame is None else frame
+            if offset is not None:
+                val = val - offset
+            if young < lag:  # zero before the episode start, as the loader does
+                val = val * (self.count >= lag)[:, None]
+            pieces.append(val)
+        np.concatenate(pieces, axis=1, out=out)
+        self.skip()
+        return out
+
+    def record_action(self, action: np.ndarray) -> None:
+        """Remember the action just taken (read by the next steps' ``action`` terms)."""
+        h = self.history.get("action")
+        if h is not None:
+            h[:, :-1] = h[:, 1:]
+            h[:, -1] = action
+
+
+def load_model(run: str | os.PathLike):
+    """``(model, config dict, obs_mean, obs_std)`` of a run (torch)."""
+    torch = require("torch", "bc")
+    from locodata.bc.training.network import GroqLoco, GroqLocoConfig
+
+    path = ck.check_run_dir(run)
+    cfg = ck.read_json(path / ck.CONFIG_NAME)
+    weights, _ = ck.load_tensors(path / ck.WEIGHTS_NAME)
+    model = GroqLoco(GroqLocoConfig.from_dict(cfg["model"]))
+    state = {k[len("model."):]: v for k, v in weights.items() if k.startswith("model.")}
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as exc:
+        first = str(exc).splitlines()[0]
+        raise LocoDataError(f"{path / ck.WEIGHTS_NAME}: weights do not fit the config ({first})"
+                            ) from None
+    model.eval()
+    for p in model.parameters():
+        p.requires_grad_(False)
+    return model, cfg, weights["obs_mean"].to(torch.float32), weights["obs_std"].to(torch.float32)
+
+
+class Policy:
+    """A trained GRoQ-LoCO policy for online control (see the module docstring).
+
+    Use :meth:`load`; then :meth:`reset` at each episode start and :meth:`step` every control
+    step. ``action_names``, ``obs_names``, ``obs_dim``, ``action_dim`` and ``layout`` describe
+    the interface.
+    """
+
+    def __init__(self, run: Path, cfg: dict[str, Any], runner: Any, builder: ObservationBuilder,
+                 backend: str) -> None:
+        self.run, self.config, self.backend = run, cfg, backend
+        self._runner, self._builder = runner, builder
+        self.layout: Layout = builder.layout
+        self.obs_names: list[str] = list(cfg.get("obs_names", []))
+        self.action_names: list[str] = list(cfg["action_names"])
+        self.obs_dim, self.action_dim = builder.dim, len(self.action_names)
+        self.num_envs = builder.num_envs
+        # the observation is built into this buffer every step (the runner's own input, if any)
+        self._vec = getattr(runner, "input_buffer", None)
+        if self._vec is None:
+            self._vec = np.empty((self.num_envs, self.obs_dim), np.float32)
+        self._runner_checks_finite = bool(getattr(runner, "checks_finite", False))
+
+    @classmethod
+    def load(cls, run: str | os.PathLike, *, backend: str = "torch", num_envs: int = 1,
+             robot: str | RobotSpec | None = None, threads: int | None = None) -> Policy:
+        """Load ``RUN/`` for ``num_envs`` environments.
+
+        Args:
+            run: the run directory written by ``locodata train``.
+            backend: ``torch`` (eager), ``onnx`` (onnxruntime on ``RUN/policy.onnx``; run
+                ``locodata export RUN --onnx`` first) or ``numba`` (the compiled step in
+                ``RUN/policy_native.npz``, one thread, no torch needed; run
+                ``locodata export RUN --native`` first).
+            num_envs: N, the leading dimension of batched inputs.
+            robot: robot id or spec, needed only by layouts with a robot encoding or
+                default-relative joints.
+            threads: CPU threads for inference. None leaves torch's global setting alone and
+                gives the onnxruntime session one thread (best for batch-1 control).
+        """
+        if backend not in BACKENDS:
+            raise LocoDataError(f"unknown backend '{backend}' ({', '.join(BACKENDS)})")
+        if num_envs <= 0:
+            raise LocoDataError("num_envs must be positive")
+        path = ck.check_run_dir(run)
+        cfg = ck.read_json(path / ck.CONFIG_NAME)
+        layout = Layout.from_dict(cfg["layout"])
+        spec = _robot(robot)
+        widths = _term_widths(layout, cfg)
+        builder = ObservationBuilder(layout, widths, spec, num_envs)
+        if backend == "torch":
+            runner: Any = _TorchRunner(path, num_envs, threads)
+        elif backend == "numba":
+            from locodata.bc.deploy.native import NATIVE_NAME, NativeRunner, check_native_current
+
+            runner = NativeRunner(path / NATIVE_NAME, num_envs)
+            check_native_current(path, runner.meta)
+        else:
+            from locodata.bc.deploy.export import OnnxRunner, check_export_current
+
+            runner = OnnxRunner(path / ck.ONNX_NAME, num_envs, threads or 1)
+            check_export_current(path, runner)
+        return cls(path, cfg, runner, builder, backend)
+
+    def reset(self, env_ids: Sequence[int] | np.ndarray | None = None) -> None:
+        """Start a new episode (all environments, or just ``env_ids``: indices, or a boolean
+        mask over the ``num_envs`` environments)."""
+        ids = None if env_ids is None else self._env_indices(env_ids)
+        self._builder.reset(ids)
+        self._runner.reset(ids)
+
+    def _env_indices(self, env_ids: Sequence[int] | np.ndarray) -> np.ndarray:
+        ids = np.asarray(env_ids)
+        if ids.dtype == bool:
+            if ids.shape != (self.num_envs,):
+                raise LocoDataError(f"reset mask has shape {ids.shape}, expected"
+                                    f" ({self.num_envs},)")
+            return np.flatnonzero(ids)
+        ids = ids.reshape(-1)
+        if ids.size and (not np.issubdtype(ids.dtype, np.integer)
+                         or ids.min() < -self.num_envs or ids.max() >= self.num_envs):
+            raise LocoDataError(f"reset env_ids {ids.tolist()} are not indices of the"
+                                f" {self.num_envs} environment(s)")
+        return ids.astype(np.int64) % self.num_envs
+
+    def step(self, obs_raw: Mapping[str, Any] | np.ndarray) -> np.ndarray:
+        """One control step: the action (``[A]``, or ``[N, A]`` for batched input).
+
+        Args:
+            obs_raw: a dict of the raw signals the layout needs (``joint_pos``, ``joint_vel``,
+                ``projected_gravity``, ``base_ang_vel``, ``command`` for groq57), each ``[w]`` or
+                ``[N, w]``; or a raw layout vector ``[D]`` / ``[N, D]``.
+        """
+        if type(obs_raw) is dict or isinstance(obs_raw, Mapping):  # (an ABC check costs µs)
+            first = next(iter(obs_raw.values()), None)
+            batched = (first.ndim if type(first) is np.ndarray else np.ndim(first)) == 2
+            vec = self._builder.build_into(obs_raw, self._vec)
+        else:
+            vec = np.asarray(obs_raw, np.float32)
+            batched = vec.ndim == 2
+            if vec.shape not in ((self.obs_dim,), (self.num_envs, self.obs_dim)) or (
+                    vec.ndim == 1 and self.num_envs != 1):
+                want = (self.obs_dim,) if self.num_envs == 1 else (self.num_envs, self.obs_dim)
+                raise LocoDataError(f"observation vector has shape {vec.shape}, expected {want}"
+                                    f" (layout '{self.layout.name}')")
+            vec = vec.reshape(self.num_envs, self.obs_dim)
+            self._builder.skip()
+        if self._runner_checks_finite:  # the compiled step checks before it touches the state
+            action = self._runner.step(vec)
+            if action is None:
+                self._refuse_non_finite(vec)
+        else:
+            if not np.isfinite(vec).all():
+                self._refuse_non_finite(vec)
+            action = self._runner.step(vec)
+        self._builder.record_action(action)
+        return action if batched else action[0]
+
+    def _refuse_non_finite(self, vec: np.ndarray) -> None:
+        # a NaN would stay in the carried state for the rest of the episode
+        bad = np.flatnonzero(~np.isfinite(vec).all(0))
+        names = [self.obs_names[i] if i < len(self.obs_names) else str(i) for i in bad]
+        raise LocoDataError(f"observation has NaN or inf in {', '.join(names[:4])}"
+                            + (" ..." if len(names) > 4 else "")
+                            + "; the policy did not step")
+
+
+def _robot(robot: str | RobotSpec | None) -> RobotSpec | None:
+    if robot is None or isinstance(robot, RobotSpec):
+        return robot
+    from locodata import robots
+
+    return robots.get(robot)
+
+
+def _term_widths(layout: Layout, cfg: dict[str, Any]) -> list[int]:
+    from locodata.format.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
+
+    widths = layout.widths({**REQUIRED_FEATURES, **OPTIONAL_FEATURES})
+    if sum(widths) != cfg["model"]["obs_dim"]:
+        raise LocoDataError(f"layout '{layout.name}' is {sum(widths)} wide but the model takes"
+                            f" {cfg['model']['obs_dim']}")
+    return widths
+
+
+class _TorchRunner:
+    """Torch eager execution of :class:`~locodata.bc.deploy.step.PolicyStep` with its state."""
+
+    def __init__(self, run: Path, num_envs: int, threads: int | None) -> None:
+        torch = require("torch", "bc")
+        from locodata.bc.deploy.step import PolicyStep
+
+        if threads:
+            torch.set_num_threads(threads)
+        model, _, mean, std = load_model(run)
+        self.torch = torch
+        self.step_module = PolicyStep(model, mean, std).eval()
+        self.num_envs = num_envs
+        self.state = list(self.step_module.initial_state(num_envs))
+
+    def reset(self, env_ids: Any = None) -> None:
+        if env_ids is None:
+            self.state = list(self.step_module.initial_state(self.num_envs))
+            return
+        idx = self.torch.as_tensor(np.asarray(env_ids), dtype=self.torch.long)
+        with self.torch.inference_mode():
+            for s in self.state:
+                s[idx] = 0.0
+
+    def step(self, vec: np.ndarray) -> np.ndarray:
+        with self.torch.inference_mode():
+            out = self.step_module(self.torch.from_numpy(vec), *self.state)
+        self.state = list(out[1:])
+        return out[0].numpy()

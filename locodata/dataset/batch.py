@@ -1,0 +1,92 @@
+"""The padded batch a :class:`~locodata.dataset.loader.Loader` yields, and the helpers that fill it.
+
+Example:
+    >>> import numpy as np
+    >>> mask = np.array([[True, True, False]])
+    >>> obs, act = np.ones((1, 3, 2), np.float32), np.ones((1, 3, 1), np.float32)
+    >>> zero_padding(obs, act, mask)
+    >>> obs[0, :, 0].tolist()
+    [1.0, 1.0, 0.0]
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+
+@dataclass
+class Batch:
+    """One padded batch. Padding entries have ``mask == False`` and zero obs/action."""
+
+    obs: np.ndarray  # [B, T, D] float32
+    action: np.ndarray  # [B, T, A] float32
+    mask: np.ndarray  # [B, T] bool
+    is_first: np.ndarray  # [B, T] bool: frame 0 of an episode (reset recurrent state here)
+    frame_index: np.ndarray  # [B, T] int64 (-1 on padding)
+    lengths: np.ndarray  # [B] valid steps per row
+    episode_index: np.ndarray  # [B] episode of the row's first valid step (-1 if none)
+    robot_ids: np.ndarray  # [B] object: robot of the row's first valid step ("" if none)
+    robot_index: np.ndarray  # [B, T] int64 index into loader.robot_list (-1 on padding)
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.mask.sum())
+
+    def to_torch(self, device: Any = None) -> dict[str, Any]:
+        """The arrays as torch tensors (imports torch lazily; ``robot_ids`` stays a list)."""
+        from locodata.errors import require
+
+        torch = require("torch", "bc")
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = v.tolist() if v.dtype == object else torch.from_numpy(v).to(device)
+        return out
+
+    def as_dict(self) -> dict[str, np.ndarray]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+def merge_copies(copies: list[tuple]) -> list[tuple]:
+    """Merge copies ``(lag, obs column, table column, width, scale, shift)`` of one lag that
+    continue each other in both the observation and the table (and are both plain, or both
+    normalised from the same block) into one."""
+    merged: list[list] = []
+    for lag, oc, tc, w, scale, shift in copies:
+        last = merged[-1] if merged else None
+        if (last and last[0] == lag and last[1] + last[3] == oc and last[2] + last[3] == tc
+                and (scale is None) == (last[4] is None)):
+            last[3] += w
+            if scale is not None:
+                last[4] = np.concatenate([last[4], scale])
+                last[5] = np.concatenate([last[5], shift])
+        else:
+            merged.append([lag, oc, tc, w, scale, shift])
+    return [tuple(m) for m in merged]
+
+
+def put_scaled(dst: np.ndarray, src: np.ndarray,
+         norm: tuple[np.ndarray, np.ndarray] | None) -> None:
+    """``dst = src`` or, normalising, ``dst = src * scale (+ shift where it is non-zero)``."""
+    if norm is None:
+        dst[...] = src
+        return
+    np.multiply(src, norm[0], out=dst)
+    if norm[1].any():
+        dst += norm[1]
+
+
+def zero_padding(obs: np.ndarray, act: np.ndarray, valid: np.ndarray) -> None:
+    """Zero every padding position (a cheap tail per row when padding only ends rows)."""
+    lengths = valid.sum(axis=1)
+    T = valid.shape[1]
+    if T < 2 or bool((valid[:, :-1] >= valid[:, 1:]).all()):
+        for b in np.nonzero(lengths < T)[0].tolist():
+            obs[b, lengths[b] :] = 0.0
+            act[b, lengths[b] :] = 0.0
+    else:
+        obs[~valid] = 0.0
+        act[~valid] = 0.0

@@ -1,0 +1,466 @@
+"""Padded batches with masks, in any observation layout, for any trainer.
+
+Three sampling modes:
+
+- ``episodes`` (the paper): B whole trajectories padded to the longest in the batch.
+- ``windows``: fixed windows of T frames cut from the episodes (non-overlapping, shuffled);
+  ``is_first`` marks frames where an episode starts, for models with state.
+- ``chunks`` (truncated BPTT): B lanes, each a sequence of whole episodes; batch k holds
+  frames ``[kT, (k+1)T)`` of every lane, so a recurrent trainer carries its state from one
+  batch to the next and resets it where ``is_first`` is true.
+
+For custom sampling, :meth:`Loader.episodes_batch` and :meth:`Loader.windows_batch` build a
+batch from chosen episodes (and window starts, which may lie before an episode's start to leave
+room for a recurrent model's burn-in; those frames are masked padding).
+
+Everything is deterministic given ``seed``; ``rank``/``world_size`` give each process of a
+distributed job a disjoint share of the episodes.
+
+On construction the loader reads the features its layout needs once into one float32 frame
+table (relative-to-default and normalised variants already applied, one all-zero padding row
+at the end); a batch is then a handful of blocked gathers from that table, with no per-frame
+Python work. Memory: ``loader.nbytes()`` (about the raw size of the features the layout reads,
+plus one more copy of the action when normalising).
+
+Example:
+    >>> loader = locodata.open("pool/").loader(layout="groq57", batch_size=400)  # doctest: +SKIP
+    >>> batch = loader.sample()                                                 # doctest: +SKIP
+    >>> batch.obs.shape, batch.mask.shape                                       # doctest: +SKIP
+    ((400, 1000, 57), (400, 1000))
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+
+from locodata.dataset.batch import Batch, merge_copies, put_scaled, zero_padding
+from locodata.dataset.stats import inverse_std, layout_normalization
+from locodata.errors import SelectionError
+from locodata.format.layouts import ROBOT_ENCODING, Layout, get_layout
+
+if TYPE_CHECKING:
+    from locodata.dataset.reader import Dataset
+
+Mode = Literal["episodes", "windows", "chunks"]
+
+#: Bytes of one gathered block of batch rows (sized to stay in cache).
+_GATHER_BLOCK_BYTES = 1 << 21
+_FILL_CHUNK_ROWS = 1 << 16
+
+
+class Loader:
+    """Batches from a Dataset (see the module docstring for the modes).
+
+    Args:
+        ds: an opened Dataset or selection.
+        layout: observation layout name or :class:`Layout`.
+        batch_size: B.
+        mode: ``episodes``, ``windows`` or ``chunks``.
+        window: T for ``windows`` and ``chunks``.
+        seed: shuffling seed (same seed, same batches).
+        normalize: normalise observations with the global stats (``stats`` or the dataset's).
+        stats: a stats.json-like dict to normalise with (e.g. the training set's).
+        shuffle: shuffle episode order each epoch.
+        drop_last: drop a final partial batch in ``episodes``/``windows`` mode.
+        rank, world_size: take only this rank's share of the episodes.
+        action_feature: the feature used as the action label.
+    """
+
+    def __init__(
+        self,
+        ds: Dataset,
+        *,
+        layout: str | Layout = "groq57",
+        batch_size: int = 400,
+        mode: Mode = "episodes",
+        window: int | None = None,
+        seed: int = 0,
+        normalize: bool = False,
+        stats: Mapping[str, Any] | None = None,
+        shuffle: bool = True,
+        drop_last: bool = False,
+        rank: int = 0,
+        world_size: int = 1,
+        action_feature: str = "action",
+    ) -> None:
+        if mode not in ("episodes", "windows", "chunks"):
+            raise SelectionError(f"unknown loader mode '{mode}' (episodes, windows, chunks)")
+        if mode != "episodes" and (window is None or window <= 0):
+            raise SelectionError(f"mode '{mode}' needs a positive window length")
+        if batch_size <= 0:
+            raise SelectionError("batch_size must be positive")
+        if not 0 <= rank < world_size:
+            raise SelectionError(f"rank {rank} is outside world_size {world_size}")
+        self.layout = get_layout(layout)
+        self.mode = mode
+        self.window = window
+        self.batch_size = batch_size
+        self.seed = seed
+        self.shuffle = shuffle
+        self.drop_last = drop_last
+        self.action_feature = action_feature
+        self._epoch = 0
+        self.features = ds.features
+        try:
+            self.layout.widths(ds.features)
+        except SelectionError as exc:
+            raise SelectionError(f"{ds.uri}: {exc}") from None
+        if action_feature not in ds.features:
+            raise SelectionError(f"{ds.uri}: no action feature '{action_feature}'")
+        order = np.random.default_rng([seed, 7]).permutation(len(ds.episodes))
+        mine = np.sort(order[rank::world_size])
+        ds = ds.select(episodes=ds.episode_indices[mine]) if world_size > 1 else ds
+        if ds.num_episodes == 0:
+            raise SelectionError(f"{ds.uri}: the selection has no episodes")
+        self.ds = ds
+        self.lengths = ds.lengths.astype(np.int64)
+        self.episode_ids = ds.episode_indices.astype(np.int64)
+        self.robot_list = sorted(set(ds.robot_ids.tolist()))
+        self.robot_specs = [ds.robots[r] for r in self.robot_list]
+        lookup = {r: i for i, r in enumerate(self.robot_list)}
+        self.episode_robot = np.array([lookup[r] for r in ds.robot_ids], np.int64)
+        self.norm = None
+        if normalize:
+            st = stats if stats is not None else ds.stats
+            if st is None:
+                raise SelectionError(f"{ds.uri}: normalize=True but the dataset has no stats.json")
+            self._stats_where = f"{ds.uri}/stats.json" if stats is None else "the given stats"
+            try:
+                self.norm = layout_normalization(self.layout, st)
+            except SelectionError as exc:
+                raise SelectionError(f"{self._stats_where}: {exc}") from None
+        self._samples = 0
+        self._raw_columns: dict[str, np.ndarray] | None = None
+        self._build_table(ds)
+        ds.release()
+
+    # ------------------------------------------------------------------------ frame table
+    def _build_table(self, ds: Dataset) -> None:
+        """Read the layout's features into ``self.table`` and plan the gathers.
+
+        The table holds one block per (feature, relative_to_default) the layout reads, the
+        action label sharing the action terms' block. When normalising, every block but the
+        label's is stored normalised with the global stats (so a batch only copies it); terms
+        read from the label's block, kept raw so labels stay exact, are normalised per batch.
+        Row ``n`` is what lagged terms read before an episode starts (raw zeros, normalised
+        like the block) and row ``n + 1`` (= row -1) the padding row.
+        """
+        widths = self.layout.widths(self.features)
+        blocks: dict[tuple[str, bool], tuple[int, int]] = {}  # key -> (column, width)
+        term_keys: list[tuple[str, bool] | None] = []
+        for t, w in zip(self.layout.terms, widths, strict=True):
+            key = None if t.feature == ROBOT_ENCODING else (t.stored, t.relative_to_default)
+            if key is not None and key not in blocks:
+                blocks[key] = (sum(b[1] for b in blocks.values()), w)
+            term_keys.append(key)
+        label_key = (self.action_feature, False)
+        if label_key not in blocks:
+            blocks[label_key] = (sum(b[1] for b in blocks.values()), self.action_dim)
+        n = int(self.lengths.sum())
+        table = np.empty((n + 2, sum(b[1] for b in blocks.values())), np.float32)
+        table[n:] = 0.0
+
+        def view(key: tuple[str, bool], rows: slice = slice(0, n)) -> np.ndarray:
+            col, w = blocks[key]
+            return table[rows, col : col + w] if self.features[key[0]].shape else table[rows, col]
+
+        homes: dict[str, tuple[str, bool]] = {}
+        for key in blocks:
+            homes.setdefault(key[0], key)
+        self.starts = ds.fill_columns({f: view(k) for f, k in homes.items()})
+        if any(k[1] for k in blocks):
+            default = np.array([r.default_joint_pos for r in self.robot_specs], np.float32)
+            row_robot = np.repeat(self.episode_robot, self.lengths)
+        # per block: (mean, 1/std) of the first term reading it (lagged terms share their stats)
+        norms: dict[tuple[str, bool], tuple[np.ndarray, np.ndarray]] = {}
+        self._enc = np.zeros((len(self.robot_specs) + 1, 0), np.float32)
+        self._enc_col = 0
+        copies: list[tuple[int, int, int, int]] = []  # (lag, obs column, table column, width)
+        out_col = 0
+        for t, w, key in zip(self.layout.terms, widths, term_keys, strict=True):
+            mean, std = self.norm[t.label] if self.norm is not None else (0.0, 1.0)
+            if np.size(mean) not in (1, w):
+                raise SelectionError(f"{self._stats_where}: the entry for layout term"
+                                     f" '{t.label}' has {np.size(mean)} values, the term has {w}")
+            mean = np.broadcast_to(np.asarray(mean, np.float32), (w,))
+            inv = np.broadcast_to(inverse_std(std), (w,))
+            if key is None:  # constant per robot: gathered normalised, last row = padding
+                self._enc = np.zeros((len(self.robot_specs) + 1, w), np.float32)
+                self._enc[:-1] = (np.array([r.encoding() for r in self.robot_specs]) - mean) * inv
+                self._enc_col = out_col
+            else:
+                norms.setdefault(key, (mean, inv))
+                copies.append((t.lag, out_col, blocks[key][0], w))
+            out_col += w
+        for key in blocks:  # every variant starts from the raw values of its feature
+            if homes[key[0]] != key:
+                view(key)[...] = view(homes[key[0]])
+        for key in blocks:
+            stored = norms.get(key) if self.norm is not None and key != label_key else None
+            for lo in range(0, n, _FILL_CHUNK_ROWS):
+                rows = slice(lo, min(n, lo + _FILL_CHUNK_ROWS))
+                block = view(key, rows)
+                if key[1]:
+                    block -= default[row_robot[rows]]
+                if stored is not None:
+                    mean, inv = stored if block.ndim > 1 else (stored[0][0], stored[1][0])
+                    block -= mean
+                    block *= inv
+            if stored is not None:  # a raw zero before an episode starts, normalised
+                view(key, slice(n, n + 1))[...] = -stored[0] * stored[1]
+        self.table = table
+        self._before_start = n
+        # copies from the raw label block, normalising: (lag, obs col, table col, w, scale, shift)
+        label_col = blocks[label_key][0]
+        planned = []
+        for lag, oc, tc, w in copies:
+            if self.norm is not None and tc == label_col:
+                mean, inv = norms[label_key]
+                planned.append((lag, oc, tc, w, inv.copy(), (-mean * inv).astype(np.float32)))
+            else:
+                planned.append((lag, oc, tc, w, None, None))
+        self._label_col = label_col
+        self._copies = merge_copies(planned)
+        self._lags = sorted({lag for lag, *_ in copies if lag > 0})
+
+    def gather(self, flat_idx: np.ndarray, frame: np.ndarray, robot_rows: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Observations ``[B, T, D]`` and actions ``[B, T, A]`` for flat frame indices.
+
+        One ``take`` of whole table rows per block of batch rows; lagged terms are the same
+        gathered rows shifted along time (rows are consecutive frames of an episode), with the
+        first ``lag`` columns gathered separately and episode starts inside a row patched.
+
+        Args:
+            flat_idx: ``[B, T]`` rows of the frame table (``< 0`` = padding, gives zeros).
+            frame: ``[B, T]`` frame index within the episode (for lagged terms).
+            robot_rows: ``[B, T]`` index into ``robot_list`` (``-1`` on padding).
+        """
+        B, T = flat_idx.shape
+        valid = flat_idx >= 0
+        obs = np.empty((B, T, self.obs_dim), np.float32)
+        act = np.empty((B, T, self.action_dim), np.float32)
+        # the fast path: valid positions form a prefix of each row, consecutive frames of
+        # episodes (every batch the loader itself makes)
+        consecutive = T < 2 or bool(
+            (valid[:, :-1] >= valid[:, 1:]).all()
+            and ((flat_idx[:, 1:] == flat_idx[:, :-1] + 1) | (frame[:, 1:] == 0)
+                 | ~valid[:, 1:]).all()
+        )
+        heads = {}
+        for lag in self._lags:  # columns t < lag read frames before the batch row starts
+            h = min(lag, T)
+            src = flat_idx[:, :h] if consecutive else flat_idx
+            fr = frame[:, :h] if consecutive else frame
+            heads[lag] = np.where(src >= 0, np.where(fr >= lag, src - lag, self._before_start), -1)
+        step = max(1, _GATHER_BLOCK_BYTES // max(1, T * self.table.shape[1] * 4))
+        lab, A = self._label_col, self.action_dim
+        norm = [None if scale is None else (scale, shift)
+                for *_, scale, shift in self._copies]
+        for b0 in range(0, B, step):
+            rows = slice(b0, b0 + step)
+            out = obs[rows]
+            got = np.take(self.table, flat_idx[rows], axis=0)
+            lagged = {lag: np.take(self.table, heads[lag][rows], axis=0) for lag in self._lags}
+            for (lag, oc, tc, w, *_), nrm in zip(self._copies, norm, strict=True):
+                if lag == 0:
+                    put_scaled(out[..., oc : oc + w], got[..., tc : tc + w], nrm)
+                    continue
+                h = lagged[lag].shape[1]
+                put_scaled(out[:, :h, oc : oc + w], lagged[lag][..., tc : tc + w], nrm)
+                if consecutive and T > lag:
+                    put_scaled(out[:, lag:, oc : oc + w], got[:, : T - lag, tc : tc + w], nrm)
+            act[rows] = got[..., lab : lab + A]
+        if consecutive and self._lags:  # episode starts inside a row: lags read "before start"
+            before = self.table[self._before_start]
+            for lag in self._lags:
+                b, t = np.nonzero(valid[:, lag:] & (frame[:, lag:] < lag))
+                for (lg, oc, tc, w, *_), nrm in zip(self._copies, norm, strict=True):
+                    if lg == lag and len(b):
+                        value = before[tc : tc + w]
+                        obs[b, t + lag, oc : oc + w] = value if nrm is None else (
+                            value * nrm[0] + nrm[1])
+        zero_padding(obs, act, valid)
+        if self._enc.shape[1]:
+            w = self._enc.shape[1]
+            obs[..., self._enc_col : self._enc_col + w] = self._enc[robot_rows]
+        return obs, act
+
+    @property
+    def columns(self) -> dict[str, np.ndarray]:
+        """The raw (untransformed) features the layout reads, flat ``[N, w]`` (read on demand)."""
+        if self._raw_columns is None:
+            needed = list(dict.fromkeys(self.layout.features + [self.action_feature]))
+            self._raw_columns, _ = self.ds.columns(needed)
+            self.ds.release()
+        return self._raw_columns
+
+    # ----------------------------------------------------------------------------- basics
+    @property
+    def obs_dim(self) -> int:
+        return sum(self.layout.widths(self.features))
+
+    @property
+    def action_dim(self) -> int:
+        return self.features[self.action_feature].width
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.lengths.sum())
+
+    def nbytes(self) -> int:
+        """Bytes of the frame table held in memory."""
+        return int(self.table.nbytes)
+
+    def set_epoch(self, epoch: int) -> None:
+        """Make the next iteration epoch ``epoch`` (e.g. to resume a run)."""
+        self._epoch = int(epoch)
+
+    # ---------------------------------------------------------------------------- batches
+    def _batch(self, flat_idx: np.ndarray, frame: np.ndarray, ep_row: np.ndarray) -> Batch:
+        valid = flat_idx >= 0
+        robot_rows = np.where(valid, self.episode_robot[np.maximum(ep_row, 0)], -1)
+        obs, act = self.gather(flat_idx, frame, robot_rows)
+        first_col = np.argmax(valid, axis=1)
+        any_valid = valid.any(axis=1)
+        rows = np.arange(len(flat_idx))
+        first_ep = np.where(any_valid, ep_row[rows, first_col], -1)
+        return Batch(
+            obs=obs,
+            action=act,
+            mask=valid,
+            is_first=valid & (frame == 0),
+            frame_index=np.where(valid, frame, -1),
+            lengths=valid.sum(axis=1).astype(np.int64),
+            episode_index=np.where(first_ep >= 0, self.episode_ids[np.maximum(first_ep, 0)], -1),
+            robot_ids=np.array(
+                [self.robot_list[self.episode_robot[e]] if e >= 0 else "" for e in first_ep],
+                dtype=object,
+            ),
+            robot_index=robot_rows,
+        )
+
+    def episodes_batch(self, rows: np.ndarray, max_len: int | None = None) -> Batch:
+        """Whole episodes (rows of the selection) padded to the longest (or ``max_len``)."""
+        rows = np.asarray(rows, np.int64)
+        lens = self.lengths[rows]
+        T = int(lens.max()) if max_len is None else int(max_len)
+        t = np.arange(T)
+        valid = t[None, :] < np.minimum(lens, T)[:, None]
+        flat = np.where(valid, self.starts[rows][:, None] + t[None, :], -1)
+        frame = np.broadcast_to(t, flat.shape).copy()
+        ep_row = np.broadcast_to(rows[:, None], flat.shape).copy()
+        return self._batch(flat, frame, ep_row)
+
+    def sample(self, rng: np.random.Generator | None = None) -> Batch:
+        """The paper's sampling: B episodes drawn at random (without replacement when possible)."""
+        rng = rng or np.random.default_rng([self.seed, 3, self._samples])
+        self._samples += 1
+        n = len(self.lengths)
+        rows = rng.choice(n, size=self.batch_size, replace=self.batch_size > n)
+        if self.mode == "episodes":
+            return self.episodes_batch(rows)
+        highs = np.maximum(1, self.lengths[rows] - self.window + 1)
+        return self._windows(rows, rng.integers(0, highs).astype(np.int64))
+
+    def _windows(self, rows: np.ndarray, starts: np.ndarray) -> Batch:
+        return self.windows_batch(rows, starts, self.window)
+
+    def windows_batch(self, rows: np.ndarray, starts: np.ndarray, length: int) -> Batch:
+        """Windows of ``length`` frames: row ``i`` holds frames ``starts[i] ..`` of episode
+        ``rows[i]`` (a row of the selection). Frames outside the episode — past its end, or
+        before its start for a negative ``starts[i]`` (room for a recurrent model's burn-in) —
+        are masked padding; ``is_first`` marks the episode's frame 0 wherever it falls."""
+        rows = np.asarray(rows, np.int64)
+        frame = np.asarray(starts, np.int64)[:, None] + np.arange(int(length))[None, :]
+        valid = (frame >= 0) & (frame < self.lengths[rows][:, None])
+        flat = np.where(valid, self.starts[rows][:, None] + frame, -1)
+        ep_row = np.broadcast_to(rows[:, None], flat.shape).copy()
+        return self._batch(flat, frame, ep_row)
+
+    def _order(self, epoch: int) -> np.ndarray:
+        n = len(self.lengths)
+        if not self.shuffle:
+            return np.arange(n)
+        return np.random.default_rng([self.seed, 1, epoch]).permutation(n)
+
+    def __iter__(self) -> Iterator[Batch]:
+        epoch = self._epoch
+        self._epoch += 1
+        order = self._order(epoch)
+        B = self.batch_size
+        if self.mode == "episodes":
+            for i in range(0, len(order), B):
+                rows = order[i : i + B]
+                if len(rows) < B and self.drop_last:
+                    break
+                yield self.episodes_batch(rows)
+        elif self.mode == "windows":
+            T = self.window
+            counts = -(-self.lengths[order] // T)
+            rows = np.repeat(order, counts)
+            first = np.repeat(np.cumsum(counts) - counts, counts)
+            starts = (np.arange(len(rows)) - first) * T
+            perm = np.random.default_rng([self.seed, 2, epoch]).permutation(len(rows))
+            if not self.shuffle:
+                perm = np.arange(len(rows))
+            rows, starts = rows[perm], starts[perm]
+            for i in range(0, len(rows), B):
+                if len(rows[i : i + B]) < B and self.drop_last:
+                    break
+                yield self._windows(rows[i : i + B], starts[i : i + B])
+        else:
+            yield from self._chunks(order)
+
+    def lanes(self, order: np.ndarray) -> list[list[int]]:
+        """Assign episodes to B lanes, longest-processing-time first, keeping ``order`` within."""
+        B = min(self.batch_size, len(order))
+        totals = np.zeros(B, np.int64)
+        lanes: list[list[int]] = [[] for _ in range(B)]
+        for r in order:
+            k = int(np.argmin(totals))
+            lanes[k].append(int(r))
+            totals[k] += self.lengths[r]
+        return lanes
+
+    def _chunks(self, order: np.ndarray) -> Iterator[Batch]:
+        T = self.window
+        lanes = self.lanes(order)
+        B = len(lanes)
+        lane_len = np.array([self.lengths[lane].sum() for lane in lanes], np.int64)
+        total = int(lane_len.max())
+        flat = np.full((B, total), -1, np.int64)
+        frame = np.zeros((B, total), np.int64)
+        ep_row = np.full((B, total), -1, np.int64)
+        for b, lane in enumerate(lanes):
+            pos = 0
+            for r in lane:
+                L = int(self.lengths[r])
+                flat[b, pos : pos + L] = self.starts[r] + np.arange(L)
+                frame[b, pos : pos + L] = np.arange(L)
+                ep_row[b, pos : pos + L] = r
+                pos += L
+        for k in range(0, total, T):
+            sl = slice(k, k + T)
+            f, fr, er = flat[:, sl], frame[:, sl], ep_row[:, sl]
+            if f.shape[1] < T:
+                pad = T - f.shape[1]
+                f = np.pad(f, ((0, 0), (0, pad)), constant_values=-1)
+                fr = np.pad(fr, ((0, 0), (0, pad)))
+                er = np.pad(er, ((0, 0), (0, pad)), constant_values=-1)
+            yield self._batch(f, fr, er)
+
+    def __len__(self) -> int:  # batches per epoch
+        B = self.batch_size
+        if self.mode == "episodes":
+            n = len(self.lengths)
+            return n // B if self.drop_last else -(-n // B)
+        if self.mode == "windows":
+            n = int((-(-self.lengths // self.window)).sum())
+            return n // B if self.drop_last else -(-n // B)
+        lanes = self.lanes(self._order(0))
+        longest = max(int(self.lengths[lane].sum()) for lane in lanes)
+        return -(-longest // self.window)

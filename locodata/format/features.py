@@ -1,0 +1,85 @@
+"""The standard frame features of format v1 and helpers to build a feature table."""
+
+from __future__ import annotations
+
+from locodata.format.models import FeatureSpec, default_joint_names
+
+INDEX_COLUMNS = ("episode_index", "frame_index", "timestamp")
+FLAG_COLUMNS = ("terminated", "truncated")
+
+_J = default_joint_names()
+_LEGS = ["FL", "FR", "RL", "RR"]
+_XYZ = ["x", "y", "z"]
+
+
+def _f(shape, unit, desc, kind, names=None, dtype="float32") -> FeatureSpec:
+    return FeatureSpec(
+        dtype=dtype, shape=shape, unit=unit, description=desc, kind=kind, names=names
+    )
+
+
+#: Signals every dataset has (the raw observation and the action label).
+REQUIRED_FEATURES: dict[str, FeatureSpec] = {
+    "joint_pos": _f([12], "rad", "measured joint positions", "observation", _J),
+    "joint_vel": _f([12], "rad/s", "measured joint velocities", "observation", _J),
+    "projected_gravity": _f([3], "1", "unit gravity vector in the trunk frame", "observation",
+                            _XYZ),
+    "base_ang_vel": _f([3], "rad/s", "trunk angular velocity in the trunk frame", "observation",
+                       _XYZ),
+    "command": _f([3], "m/s, m/s, rad/s", "velocity command (vx, vy, wz)", "observation",
+                  ["vx", "vy", "wz"]),
+    "action": _f([12], "1", "expert action label: (q_target - q_default) / action_scale",
+                 "action", _J),
+}
+
+#: Optional signals with fixed meaning. Any other name is allowed as a user feature.
+OPTIONAL_FEATURES: dict[str, FeatureSpec] = {
+    "action_applied": _f([12], "1", "action actually applied (label + exploration noise)",
+                         "info", _J),
+    "base_lin_vel": _f([3], "m/s", "trunk linear velocity in the trunk frame", "privileged", _XYZ),
+    "base_pos": _f([3], "m", "trunk position in the world frame", "privileged", _XYZ),
+    "base_quat": _f([4], "1", "trunk orientation quaternion (w, x, y, z)", "privileged",
+                    ["w", "x", "y", "z"]),
+    "foot_contact": _f([4], "1", "foot contact flags (1 = contact)", "privileged", _LEGS),
+    "foot_ground_height": _f([4], "m", "true ground height under each foot", "privileged", _LEGS),
+    "foot_pos": _f([12], "m", "foot positions in the world frame (leg-major xyz)", "privileged",
+                   [f"{leg}_{a}" for leg in _LEGS for a in _XYZ]),
+    "joint_torque": _f([12], "N·m", "applied joint torques", "privileged", _J),
+}
+
+#: Per-frame bookkeeping columns that every shard holds besides the features.
+FRAME_COLUMNS: dict[str, FeatureSpec] = {
+    "episode_index": _f([], "", "episode this frame belongs to", "info", dtype="int64"),
+    "frame_index": _f([], "", "0..L-1 within the episode", "info", dtype="int64"),
+    "timestamp": _f([], "s", "frame_index / fps", "info", dtype="float64"),
+    "terminated": _f([], "", "episode ended here by a terminal condition", "info", dtype="bool"),
+    "truncated": _f([], "", "episode ended here by the time limit", "info", dtype="bool"),
+}
+
+
+def feature_table(
+    extra: list[str] | dict[str, FeatureSpec] | None = None,
+) -> dict[str, FeatureSpec]:
+    """The required features plus the chosen optional ones (names or full specs).
+
+    Example:
+        >>> sorted(feature_table(["base_lin_vel"]))[:3]
+        ['action', 'base_ang_vel', 'base_lin_vel']
+    """
+    table = dict(REQUIRED_FEATURES)
+    if isinstance(extra, dict):
+        table.update(extra)
+    else:
+        for name in extra or []:
+            if name not in OPTIONAL_FEATURES:
+                from locodata.errors import WriterError
+
+                raise WriterError(
+                    f"unknown optional feature '{name}' (known: {', '.join(OPTIONAL_FEATURES)});"
+                    " pass a FeatureSpec for custom features"
+                )
+            table[name] = OPTIONAL_FEATURES[name]
+    return table
+
+
+PRIVILEGED_FEATURE_NAMES = [n for n, f in OPTIONAL_FEATURES.items() if f.kind == "privileged"]
