@@ -42,7 +42,7 @@ _EXPORTS: dict[str, tuple[str, bool]] = {
     "Trainer": ("locodata.bc.training.trainer", True),
     "export_native": ("locodata.bc.deploy.native", False),
     "export_onnx": ("locodata.bc.deploy.export", False),
-    "load_model": ("locodata.bc.deploy.policy", False),
+    "load_model": ("locodata.bc.checkpoint", False),
     "train": ("locodata.bc.training.trainer", True),
 }
 

@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from locodata.errors import FormatError, LocoDataError
+from locodata.errors import FormatError, LocoDataError, require
 
 if TYPE_CHECKING:
     import torch
@@ -180,3 +180,25 @@ def weights_digest(run: str | os.PathLike) -> str:
     from locodata.format.files import sha256_file
 
     return sha256_file(Path(run) / WEIGHTS_NAME)
+
+
+def load_model(run: str | os.PathLike):
+    """``(model, config dict, obs_mean, obs_std)`` of a run (torch)."""
+    torch = require("torch", "bc")
+    from locodata.bc.training.network import GroqLoco, GroqLocoConfig
+
+    path = check_run_dir(run)
+    cfg = read_json(path / CONFIG_NAME)
+    weights, _ = load_tensors(path / WEIGHTS_NAME)
+    model = GroqLoco(GroqLocoConfig.from_dict(cfg["model"]))
+    state = {k[len("model."):]: v for k, v in weights.items() if k.startswith("model.")}
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as exc:
+        first = str(exc).splitlines()[0]
+        raise LocoDataError(f"{path / WEIGHTS_NAME}: weights do not fit the config ({first})"
+                            ) from None
+    model.eval()
+    for p in model.parameters():
+        p.requires_grad_(False)
+    return model, cfg, weights["obs_mean"].to(torch.float32), weights["obs_std"].to(torch.float32)

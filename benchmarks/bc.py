@@ -34,6 +34,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
+import locodata
 from locodata.bc import (
     AdaptiveLoss,
     GroqLoco,
@@ -50,8 +52,6 @@ from locodata.bc import (
 from locodata.bc.deploy.export import OnnxRunner
 from locodata.bc.training.epoch import EpochBatch, train_on_batch
 from locodata.bc.training.reference import ReferenceRunner, reference_train_on_batch
-
-import locodata
 from locodata.dataset.synthetic import make_synthetic_dataset
 
 SIGNALS = ("joint_pos", "joint_vel", "projected_gravity", "base_ang_vel", "command")

@@ -97,6 +97,7 @@ def bench_hf(ds: Any, work: Path, repeats: int) -> dict[str, float]:
     cache = work / "hf-cache"
     os.environ["HF_HOME"] = str(cache)
     import datasets
+
     from locodata.converters.hf import shard_files, to_hf_dataset
 
     files = shard_files(ds)

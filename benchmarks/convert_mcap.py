@@ -98,8 +98,9 @@ def load_messages(files: list[Path]) -> list[tuple[list[Any], list[Any], list[An
 
 
 def mcap_write_floor(loaded: list, out: Path) -> None:
-    from locodata.converters.mcap.exporter import CHUNK_SIZE
     from mcap.writer import CompressionType, Writer
+
+    from locodata.converters.mcap.exporter import CHUNK_SIZE
 
     out.mkdir(parents=True, exist_ok=True)
     for i, (schemas, channels, msgs) in enumerate(loaded):

@@ -24,7 +24,6 @@ from pathlib import Path
 
 def _train_tiny(root: Path, window: int) -> Path:
     from locodata.bc import TrainConfig, train
-
     from locodata.dataset.synthetic import make_synthetic_dataset
 
     data = make_synthetic_dataset(root / "syn", robots=["go1", "b2"], terrains=["flat"],

@@ -32,7 +32,7 @@ import numpy as np
 
 def run_episode(task: tuple) -> dict:
     from locodata import robots
-    from locodata.collect.collection import episode_seed
+    from locodata.collect.config import episode_seed
     from locodata.experts import make_expert
     from locodata.sim import LocoEnv
 

@@ -8,7 +8,7 @@ frame's ``robot_id`` and, optionally, an observation layout vector.
 
 Example:
     >>> import locodata
-    >>> hf = locodata.to_hf_dataset("pool/")                          # doctest: +SKIP
+    >>> hf = to_hf_dataset("pool/")                          # doctest: +SKIP
     >>> hf.features["joint_pos"]                                     # doctest: +SKIP
     List(Value('float32'), length=12)
     >>> import datasets                                              # doctest: +SKIP
@@ -24,8 +24,9 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
-from locodata.dataset.reader import Dataset, open_dataset
-from locodata.dataset.reader import resolve_source as _resolve_source
+from locodata.dataset.opener import open_dataset
+from locodata.dataset.reader import Dataset
+from locodata.dataset.shards import resolve_source as _resolve_source
 from locodata.errors import SelectionError, require
 from locodata.format.features import FRAME_COLUMNS
 from locodata.format.layouts import Layout, get_layout

@@ -15,7 +15,8 @@ from locodata import robots
 from locodata.compose.composer import compose
 from locodata.dataset.batch import Batch
 from locodata.dataset.loader import Loader
-from locodata.dataset.reader import Dataset, open_dataset
+from locodata.dataset.opener import open_dataset
+from locodata.dataset.reader import Dataset
 from locodata.dataset.validate import Problem, validate
 from locodata.dataset.writer import DatasetWriter
 from locodata.errors import FormatError, LocoDataError, SelectionError, WriterError
@@ -26,13 +27,6 @@ from locodata.publish.release import publish
 from locodata.version import __version__
 
 open = open_dataset  # noqa: A001 - the public name is locodata.open
-
-
-def to_hf_dataset(*args, **kwargs):
-    """A Hugging Face ``datasets.Dataset`` of the frames (see :mod:`locodata.converters.hf`)."""
-    from locodata.converters.hf import to_hf_dataset as _to_hf
-
-    return _to_hf(*args, **kwargs)
 
 
 __all__ = [
@@ -59,6 +53,5 @@ __all__ = [
     "publish",
     "register_layout",
     "robots",
-    "to_hf_dataset",
     "validate",
 ]

@@ -20,9 +20,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from locodata.bc import checkpoint as ck
 from locodata.bc.checkpoint import STATE_NAMES, STEP_FORMAT, weights_digest
-
 from locodata.errors import LocoDataError, require
 
 OPSET = 17
@@ -45,7 +45,7 @@ def export_onnx(run: str | os.PathLike, path: str | os.PathLike | None = None, *
     """
     torch = require("torch", "bc")
     onnx = require("onnx", "bc")
-    from locodata.bc.deploy.policy import load_model
+    from locodata.bc.checkpoint import load_model
     from locodata.bc.deploy.step import PolicyStep
 
     run = ck.check_run_dir(run)

@@ -20,18 +20,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from locodata.bc import checkpoint as ck
 from locodata.bc.checkpoint import STEP_FORMAT, weights_digest
-
+from locodata.bc.deploy.native_kernel import ARRAYS, N_DIMS
 from locodata.errors import LocoDataError, require
-
-#: the fixed arrays in ``params``, in order (the head's layers follow: ``w0, b0, w1, b1, ...``)
-ARRAYS = ("obs_shift", "w_enc", "b_enc", "ln_w", "ln_b", "ln_eps",
-          "oa_w_q", "oa_b_q", "oa_k", "oa_v", "oa_w_o", "oa_b_o", "oa_pe",
-          "w_gru_x", "b_gru_x", "w_gru_h", "b_gru_h",
-          "ga_w_q", "ga_b_q", "ga_k", "ga_v", "ga_w_o", "ga_b_o", "ga_pe")
-N_FIXED = len(ARRAYS)
-N_DIMS = 7
 
 
 def expected_sizes(dims: Any) -> list[int]:
@@ -136,7 +129,7 @@ def export_native(run: str | os.PathLike, path: str | os.PathLike | None = None,
         The written path.
     """
     require("torch", "bc")
-    from locodata.bc.deploy.policy import load_model
+    from locodata.bc.checkpoint import load_model
     from locodata.bc.deploy.step import PolicyStep
 
     run = ck.check_run_dir(run)

@@ -18,7 +18,14 @@ from __future__ import annotations
 
 import numba
 import numpy as np
-from locodata.bc.deploy.native import N_DIMS, N_FIXED
+
+#: the fixed arrays in ``params``, in order (the head's layers follow: ``w0, b0, w1, b1, ...``)
+ARRAYS = ("obs_shift", "w_enc", "b_enc", "ln_w", "ln_b", "ln_eps",
+          "oa_w_q", "oa_b_q", "oa_k", "oa_v", "oa_w_o", "oa_b_o", "oa_pe",
+          "w_gru_x", "b_gru_x", "w_gru_h", "b_gru_h",
+          "ga_w_q", "ga_b_q", "ga_k", "ga_v", "ga_w_o", "ga_b_o", "ga_pe")
+N_FIXED = len(ARRAYS)
+N_DIMS = 7
 
 # reassociation lets the dot products vectorise; the result differs from torch's by float32
 # rounding only (tested to 1e-5 over 500 steps)

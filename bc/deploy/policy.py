@@ -30,8 +30,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from locodata.bc import checkpoint as ck
 
+from locodata.bc import checkpoint as ck
 from locodata.errors import LocoDataError, require
 from locodata.format.layouts import ROBOT_ENCODING, Layout
 from locodata.format.models import RobotSpec
@@ -161,28 +161,6 @@ class ObservationBuilder:
         if h is not None:
             h[:, :-1] = h[:, 1:]
             h[:, -1] = action
-
-
-def load_model(run: str | os.PathLike):
-    """``(model, config dict, obs_mean, obs_std)`` of a run (torch)."""
-    torch = require("torch", "bc")
-    from locodata.bc.training.network import GroqLoco, GroqLocoConfig
-
-    path = ck.check_run_dir(run)
-    cfg = ck.read_json(path / ck.CONFIG_NAME)
-    weights, _ = ck.load_tensors(path / ck.WEIGHTS_NAME)
-    model = GroqLoco(GroqLocoConfig.from_dict(cfg["model"]))
-    state = {k[len("model."):]: v for k, v in weights.items() if k.startswith("model.")}
-    try:
-        model.load_state_dict(state)
-    except RuntimeError as exc:
-        first = str(exc).splitlines()[0]
-        raise LocoDataError(f"{path / ck.WEIGHTS_NAME}: weights do not fit the config ({first})"
-                            ) from None
-    model.eval()
-    for p in model.parameters():
-        p.requires_grad_(False)
-    return model, cfg, weights["obs_mean"].to(torch.float32), weights["obs_std"].to(torch.float32)
 
 
 class Policy:
@@ -339,7 +317,7 @@ class _TorchRunner:
 
         if threads:
             torch.set_num_threads(threads)
-        model, _, mean, std = load_model(run)
+        model, _, mean, std = ck.load_model(run)
         self.torch = torch
         self.step_module = PolicyStep(model, mean, std).eval()
         self.num_envs = num_envs

@@ -40,11 +40,10 @@ from __future__ import annotations
 import math
 
 import torch
-from locodata.bc.checkpoint import STATE_NAMES, STEP_FORMAT  # noqa: F401 (re-exported)
-from locodata.bc.training.network import GroqLoco, SingleQueryAttention
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from locodata.bc.training.network import GroqLoco, SingleQueryAttention
 from locodata.dataset.stats import CONSTANT_STD
 
 # an additive score that makes exp() underflow to exactly 0 (masked entries)

@@ -39,8 +39,8 @@ from locodata.errors import LocoDataError
 
 if TYPE_CHECKING:
     from locodata.bc.training.epoch import EpochBatch
-
-    from locodata.dataset.loader import Batch, Loader
+    from locodata.dataset.batch import Batch
+    from locodata.dataset.loader import Loader
 
 TORCHRUN_VARIABLES = ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT")
 BACKENDS = ("auto", "gloo", "nccl")
@@ -148,11 +148,11 @@ def epoch_rng(seed: int, epoch: int, rank: int) -> np.random.Generator:
 def rank_loader(ds: Any, *, layout: Any, stats: Any, batch: int, seed: int, rank: int,
                 world_size: int) -> Loader:
     """The loader rank ``rank`` of a ``world_size`` job trains from (normalised episodes)."""
-    import locodata
+    from locodata.dataset.loader import Loader
 
-    return locodata.Loader(ds, layout=layout, batch_size=rank_batch_size(batch, rank, world_size),
-                           mode="episodes", normalize=True, stats=stats, seed=seed, rank=rank,
-                           world_size=world_size)
+    return Loader(ds, layout=layout, batch_size=rank_batch_size(batch, rank, world_size),
+                  mode="episodes", normalize=True, stats=stats, seed=seed, rank=rank,
+                  world_size=world_size)
 
 
 def global_batch(loaders: Sequence[Loader], seed: int, epoch: int) -> Batch:
@@ -162,7 +162,7 @@ def global_batch(loaders: Sequence[Loader], seed: int, epoch: int) -> Batch:
     process: ``Trainer.train_epoch(batch=global_batch(...))``. ``robot_index`` indexes the
     sorted union of the loaders' robot lists.
     """
-    from locodata.dataset.loader import Batch
+    from locodata.dataset.batch import Batch
 
     parts = [ld.sample(epoch_rng(seed, epoch, r)) for r, ld in enumerate(loaders)]
     robots = sorted({rid for ld in loaders for rid in ld.robot_list})

@@ -17,9 +17,10 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch import Tensor
+
 from locodata.bc.training.loss import AdaptiveLoss
 from locodata.bc.training.network import GroqLoco
-from torch import Tensor
 
 
 @dataclass

@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 import torch
-from locodata.bc.training.network import GroqLoco
 
+from locodata.bc.training.network import GroqLoco
 from locodata.format.layouts import Layout
 
 
@@ -31,10 +31,10 @@ def action_mse(
     The state runs through each whole episode (as when the policy is deployed), observations
     normalised with the training ``stats``.
     """
-    import locodata
+    from locodata.dataset.loader import Loader
 
-    loader = locodata.Loader(ds, layout=layout, batch_size=batch_size, mode="episodes",
-                             normalize=True, stats=stats, shuffle=False)
+    loader = Loader(ds, layout=layout, batch_size=batch_size, mode="episodes",
+                    normalize=True, stats=stats, shuffle=False)
     total, count = 0.0, 0
     model.eval()
     for b in loader:

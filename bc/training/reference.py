@@ -17,9 +17,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import torch
-from locodata.bc.training.network import GroqLoco, SingleQueryAttention
 from torch import Tensor
 from torch.nn import functional as F
+
+from locodata.bc.training.network import GroqLoco, SingleQueryAttention
 
 
 @dataclass

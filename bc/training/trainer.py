@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 import torch
+
 from locodata.bc import checkpoint as ck
 from locodata.bc.training import distributed as dd
 from locodata.bc.training.config import FIXED_ON_RESUME, TrainConfig, TrainReport
@@ -33,7 +34,6 @@ from locodata.bc.training.epoch import EpochBatch, sample_windows, train_on_batc
 from locodata.bc.training.holdout import action_mse, mean_action_mse
 from locodata.bc.training.loss import AdaptiveLoss
 from locodata.bc.training.network import ChunkState, GroqLoco, GroqLocoConfig
-
 from locodata.dataset.stats import CONSTANT_STD
 from locodata.errors import LocoDataError, SelectionError
 
@@ -64,7 +64,7 @@ class Trainer:
     """One training run (see the module docstring); :func:`train` is the usual entry point."""
 
     def __init__(self, cfg: TrainConfig, *, resume: bool = False) -> None:
-        import locodata
+        from locodata.dataset.opener import open_dataset
         from locodata.dataset.stats import compute_stats, layout_normalization
         from locodata.format.layouts import get_layout
 
@@ -87,7 +87,7 @@ class Trainer:
         self.layout = get_layout(cfg.layout)
         if cfg.robot_encoding and "robot_encoding" not in [t.feature for t in self.layout.terms]:
             raise SelectionError(f"layout '{cfg.layout}' has no robot_encoding term")
-        ds = _select(locodata.open(cfg.data), cfg)
+        ds = _select(open_dataset(cfg.data), cfg)
         self.val_ds = None
         if cfg.val_fraction > 0:
             val, train_ds = ds.split(cfg.val_fraction, seed=cfg.seed)

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+
 from locodata.converters.lerobot.spec import (
     ACTION_KEY,
     CHUNKS_SIZE,
@@ -43,8 +44,8 @@ from locodata.converters.lerobot.spec import (
     task_text,
 )
 from locodata.converters.staging import staged_output
-
-from locodata.dataset.reader import Dataset, open_dataset
+from locodata.dataset.opener import open_dataset
+from locodata.dataset.reader import Dataset
 from locodata.errors import FormatError, require
 from locodata.format.layouts import Layout, get_layout
 from locodata.format.tables import numpy_to_arrow

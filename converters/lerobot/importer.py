@@ -32,6 +32,8 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
+from pydantic import ValidationError
+
 from locodata.converters.lerobot.source import LeRobotSource, open_lerobot, read_parquet
 from locodata.converters.lerobot.spec import (
     LOCODATA_EXPORT_FORMAT,
@@ -39,10 +41,10 @@ from locodata.converters.lerobot.spec import (
     lerobot_key,
 )
 from locodata.converters.staging import staged_output
-from pydantic import ValidationError
-
-from locodata.dataset.reader import Dataset, open_dataset
-from locodata.dataset.writer import DatasetWriter, write_manifest
+from locodata.dataset.commit import write_manifest
+from locodata.dataset.opener import open_dataset
+from locodata.dataset.reader import Dataset
+from locodata.dataset.writer import DatasetWriter
 from locodata.errors import FormatError, LocoDataError
 from locodata.format.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
 from locodata.format.files import check_relative, read_config_file

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+
 from locodata.converters.lerobot.spec import (
     EPISODE_META_COLUMNS,
     EPISODES_DIR,
@@ -25,7 +26,6 @@ from locodata.converters.lerobot.spec import (
     TASKS_PATH,
     read_json,
 )
-
 from locodata.errors import FormatError, require
 
 INFO_KEYS = ("codebase_version", "fps", "features", "total_episodes", "total_frames", "data_path")

@@ -1,8 +1,6 @@
-"""The channels of a locodata MCAP episode: which topic carries which feature, in each profile.
-
-One function, :func:`channel_plan`, decides the channels from the dataset's features and the
-episode's robot; the exporter encodes with it and the importer decodes with the very same
-plan (rebuilt from the file's metadata), so the two can never disagree.
+"""The channel base of a locodata MCAP episode (:class:`Channel` and the shared encodings); the
+two profiles build on it (:mod:`.json_profile`, :mod:`.ros_profile`) and :mod:`.plan` picks the
+channels of an episode. Which topic carries which feature, in each profile:
 
 =====================  ===============================  =====================================
 topic                  json profile                     ros2 profile
@@ -26,9 +24,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from locodata.converters.mcap import schemas as S
 
-from locodata.format.models import FeatureSpec, RobotSpec
+from locodata.format.models import FeatureSpec
 
 WORLD_FRAME = "world"
 BASE_FRAME = "base"
@@ -112,24 +109,3 @@ def pose_decode(features: tuple[str, ...], pos: np.ndarray, xyzw: np.ndarray):
     if "base_quat" in features:
         out["base_quat"] = xyzw[:, [3, 0, 1, 2]]
     return out
-
-
-# ================================================================================== plan
-def channel_plan(
-    profile: str, features: Mapping[str, FeatureSpec], spec: RobotSpec
-) -> list[Channel]:
-    """The channels of one episode file for ``profile`` (``json`` or ``ros2``)."""
-    if profile == "json":
-        from locodata.converters.mcap.json_profile import json_channels
-
-        return json_channels(features, spec)
-    from locodata.converters.mcap.ros_profile import ros_channels
-
-    return ros_channels(features, spec)
-
-
-def schema_record(profile: str, channel: Channel) -> tuple[str, bytes]:
-    """``(schema encoding, schema data)`` of a channel's schema record."""
-    if profile == "json":
-        return "jsonschema", S.json_schema_bytes(channel.schema_name)
-    return "ros2msg", S.ros2_msgdef(channel.schema_name).encode()

@@ -33,8 +33,8 @@ from locodata.converters.mcap.common import (
 from locodata.converters.mcap.exporter import export_mcap
 from locodata.converters.mcap.schemas import PROFILES
 from locodata.converters.staging import check_target, staged_output
-
-from locodata.dataset.reader import Dataset, open_dataset
+from locodata.dataset.opener import open_dataset
+from locodata.dataset.reader import Dataset
 from locodata.errors import LocoDataError
 
 __all__ = ["PROFILES", "McapConversionError", "from_mcap", "to_mcap"]
@@ -110,7 +110,6 @@ def _import_exports(files: list[Path], out: Path, overwrite: bool) -> None:
         read_episode,
         read_metadata,
     )
-
     from locodata.dataset.writer import DatasetWriter
     from locodata.format.models import FeatureSpec, Provenance, RobotSpec
 
@@ -174,10 +173,10 @@ def _import_exports(files: list[Path], out: Path, overwrite: bool) -> None:
 
 def _restore_manifest_fields(root: Path, source: dict[str, Any]) -> None:
     """Put back what DatasetWriter sets itself: creation time, roles and setting."""
-    from locodata.dataset.reader import load_manifest
-    from locodata.dataset.writer import write_manifest
+    from locodata.dataset.commit import write_manifest
     from locodata.format.card import render_card
     from locodata.format.files import CARD_NAME, MANIFEST_NAME, atomic_write_bytes
+    from locodata.format.manifest import load_manifest
     from locodata.format.models import Manifest
 
     manifest = load_manifest(root / MANIFEST_NAME)
@@ -195,7 +194,6 @@ def _import_recordings(
 ) -> None:
     from locodata.converters.mcap.mapping import load_mapping
     from locodata.converters.mcap.rosbag import resample
-
     from locodata.dataset.writer import DatasetWriter
     from locodata.format.features import REQUIRED_FEATURES
     from locodata.format.models import Provenance

@@ -16,7 +16,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from locodata.converters.mcap.channels import Channel, channel_plan, schema_record
+
+from locodata.converters.mcap.channels import Channel
 from locodata.converters.mcap.common import (
     EXPORT_FORMAT,
     EXPORT_VERSION,
@@ -27,10 +28,11 @@ from locodata.converters.mcap.common import (
     frame_stamps,
     require_mcap,
 )
+from locodata.converters.mcap.plan import channel_plan, schema_record
 from locodata.converters.mcap.schemas import PROFILES
 from locodata.converters.staging import check_target, staged_output
-
-from locodata.dataset.reader import Dataset, open_dataset
+from locodata.dataset.opener import open_dataset
+from locodata.dataset.reader import Dataset
 from locodata.format.models import FeatureSpec, Manifest, RobotSpec
 from locodata.version import __version__
 

@@ -16,7 +16,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from locodata.converters.mcap.channels import channel_plan
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
 from locodata.converters.mcap.common import (
     EXPORT_FORMAT,
     META_DATASET,
@@ -26,8 +27,7 @@ from locodata.converters.mcap.common import (
     one_line,
     reading,
 )
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
-
+from locodata.converters.mcap.plan import channel_plan
 from locodata.errors import LocoDataError
 from locodata.format.models import FeatureSpec, Provenance, RobotSpec, Role
 

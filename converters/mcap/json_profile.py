@@ -13,6 +13,7 @@ import re
 from collections.abc import Mapping, Sequence
 
 import numpy as np
+
 from locodata.converters.mcap.channels import (
     BASE_FRAME,
     DEDICATED,
@@ -24,7 +25,6 @@ from locodata.converters.mcap.channels import (
     pose_rows,
     take,
 )
-
 from locodata.format.models import FeatureSpec, RobotSpec
 
 _TIMESTAMP = '"timestamp":{"sec":%d,"nsec":%d}'

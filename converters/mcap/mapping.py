@@ -26,7 +26,6 @@ from pathlib import Path
 from typing import Any
 
 from locodata.converters.mcap.common import McapConversionError, one_line
-
 from locodata.errors import LocoDataError
 from locodata.format.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
 from locodata.format.files import read_config_file

@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
+
 from locodata.converters.mcap import schemas as S
 from locodata.converters.mcap.cdr import CdrTemplate
 from locodata.converters.mcap.channels import (
@@ -23,7 +24,6 @@ from locodata.converters.mcap.channels import (
     pose_rows,
     split,
 )
-
 from locodata.format.models import FeatureSpec, RobotSpec
 
 

@@ -16,9 +16,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from locodata.converters.mcap.common import McapConversionError, one_line, reading
 from locodata.converters.mcap.mapping import JOINT_FEATURES, FieldMap, TopicMapping
-
 from locodata.format.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
 
 ENCODINGS = ("cdr", "json")

@@ -54,7 +54,7 @@ def collect(
 
     require("mujoco", "sim")
     from locodata.collect.collection import collect as run_collect
-    from locodata.collect.collection import summary_dict
+    from locodata.collect.summary import summary_dict
 
     progress = Progress(
         TextColumn("[bold]collect"), BarColumn(), MofNCompleteColumn(),

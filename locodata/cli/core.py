@@ -43,7 +43,7 @@ def robots(as_json: Annotated[bool, typer.Option("--json", help="print JSON")] =
 
 def info_dict(uri: str) -> dict:
     """The object ``locodata info --json`` prints."""
-    from locodata.dataset.reader import open_dataset
+    from locodata.dataset.opener import open_dataset
     from locodata.format.card import summary_groups
 
     ds = open_dataset(uri)

@@ -130,7 +130,8 @@ def train(
     require("torch", "bc")
     from locodata.bc import checkpoint as ck
     from locodata.bc.training import distributed as dd
-    from locodata.bc.training.trainer import TrainConfig, Trainer
+    from locodata.bc.training.config import TrainConfig
+    from locodata.bc.training.trainer import Trainer
 
     given = {k: v for k, v in {
         "batch": batch, "window": window, "tbptt": tbptt, "warmup": warmup, "lr": lr,

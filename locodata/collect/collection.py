@@ -28,26 +28,19 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from locodata.collect.config import (  # noqa: F401 - re-exported (public API of this module)
-    DEFAULT_NOISE,
+from locodata.collect.config import (
     CollectConfig,
     CollectError,
-    EpisodeTask,
     ResumeMismatchError,
-    episode_seed,
     make_config,
     plan_tasks,
 )
-from locodata.collect.runner import (  # noqa: F401 - re-exported (public API of this module)
-    OBS_FEATURES,
+from locodata.collect.runner import (
     EpisodeResult,
-    EpisodeRunner,
     local_results,
 )
-from locodata.collect.summary import (  # noqa: F401 - re-exported (public API of this module)
-    CellSummary,
+from locodata.collect.summary import (
     CollectSummary,
-    summary_dict,
 )
 from locodata.format.features import PRIVILEGED_FEATURE_NAMES
 from locodata.format.models import Provenance, RobotSpec
@@ -63,7 +56,7 @@ def _done_tasks(out: Path, config: CollectConfig) -> int:
     import json
 
     from locodata.collect.resume import mismatch_hint, stored_as_today
-    from locodata.dataset.reader import open_dataset
+    from locodata.dataset.opener import open_dataset
 
     ds = open_dataset(out)
     stored = (ds.manifest.extra or {}).get("collect")

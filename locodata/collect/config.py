@@ -204,7 +204,7 @@ def make_config(
         LocoDataError: one line naming what is wrong; nothing has been written.
     """
     from locodata import robots as registry
-    from locodata.experts import make_expert
+    from locodata.experts.registry import make_expert
     from locodata.sim.robot_model import build_model
 
     if isinstance(robots, str):

@@ -81,7 +81,8 @@ def engine_text(simulator: dict[str, Any] | None) -> str:
 
 
 def _terrain_only_experts(stored: dict[str, Any], config: Any) -> dict[str, dict[str, str]]:
-    from locodata.experts import ExpertError, resolve_expert_name
+    from locodata.experts.base import ExpertError
+    from locodata.experts.registry import resolve_expert_name
 
     expert = str(stored.get("expert", getattr(config, "expert", "auto")))
     out: dict[str, dict[str, str]] = {}

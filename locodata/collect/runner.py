@@ -81,7 +81,7 @@ class EpisodeRunner:
         self._cache: dict[tuple[int, str], tuple[Any, Any]] = {}
 
     def _env_expert(self, task: EpisodeTask):
-        from locodata.experts import make_expert
+        from locodata.experts.registry import make_expert
         from locodata.sim.env import LocoEnv
 
         key = (task.robot, task.terrain)

@@ -38,15 +38,12 @@ from locodata.compose.settings import (
     parse_stair_heights,
     resolve_setting,
 )
-from locodata.dataset.reader import (
-    Dataset,
-    check_source_unchanged,
-    open_dataset,
-    parse_manifest,
-    resolve_source,
-)
+from locodata.dataset.opener import open_dataset
+from locodata.dataset.reader import Dataset
+from locodata.dataset.shards import check_source_unchanged, resolve_source
 from locodata.errors import FormatError, RobotError, SelectionError
 from locodata.format.files import MANIFEST_NAME, sha256_bytes
+from locodata.format.manifest import parse_manifest
 from locodata.format.models import (
     FeatureSpec,
     Provenance,
@@ -436,8 +433,7 @@ def _plan(chosen: list[dict[str, Any]], pools: list[_Pool]
 def _write_view(tmp: Path, rows: list[dict[str, Any]], shards: list[ShardInfo],
                 features: dict[str, FeatureSpec], robots: dict[str, RobotSpec],
                 meta: dict[str, Any]) -> None:
-    from locodata.dataset.commit import parquet_bytes
-    from locodata.dataset.writer import finalize, write_manifest
+    from locodata.dataset.commit import finalize, parquet_bytes, write_manifest
     from locodata.format.files import EPISODES_NAME
     from locodata.format.models import Counts, FileInfo, Manifest
 
@@ -461,10 +457,11 @@ def _write_view(tmp: Path, rows: list[dict[str, Any]], shards: list[ShardInfo],
 def _write_materialized(tmp: Path, chosen: list[dict[str, Any]], rows: list[dict[str, Any]],
                         pools: list[_Pool], features: dict[str, FeatureSpec],
                         robots: dict[str, RobotSpec], meta: dict[str, Any]) -> None:
-    from locodata.dataset.reader import load_manifest
-    from locodata.dataset.writer import DatasetWriter, write_manifest
+    from locodata.dataset.commit import write_manifest
+    from locodata.dataset.writer import DatasetWriter
     from locodata.format.card import render_card
     from locodata.format.files import CARD_NAME, atomic_write_bytes
+    from locodata.format.manifest import load_manifest
     from locodata.format.terrain import TerrainSpec
 
     names = list(features)

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 from locodata.dataset.batch import Batch
 from locodata.dataset.loader import Loader
-from locodata.dataset.reader import Dataset, open_dataset
+from locodata.dataset.opener import open_dataset
+from locodata.dataset.reader import Dataset
 from locodata.dataset.validate import Problem, validate
 from locodata.dataset.writer import DatasetWriter
 

@@ -308,7 +308,7 @@ def dataset_meta(manifest: Manifest) -> dict[str, Any]:
 
 def finalize(root: Path) -> Manifest:
     """Recompute stats.json and the dataset card, and record them in the manifest."""
-    from locodata.dataset.reader import open_dataset
+    from locodata.dataset.opener import open_dataset
     from locodata.dataset.stats import compute_stats
     from locodata.format.card import render_card
 

@@ -27,28 +27,19 @@ import numpy as np
 import pyarrow as pa
 
 from locodata.dataset.loader import Loader
-from locodata.dataset.shards import (  # noqa: F401 - re-exported (public API of this module)
+from locodata.dataset.shards import (
     DirectShardLocator,
-    check_source_unchanged,
     copy_runs,
     merge_runs,
-    resolve_source,
 )
 from locodata.errors import FormatError, SelectionError
-from locodata.format.episodes import (  # noqa: F401 - re-exported (public API of this module)
-    episodes_from_shards,
+from locodata.format.episodes import (
     load_episodes,
-    read_episodes_table,
 )
 from locodata.format.features import FRAME_COLUMNS
 from locodata.format.files import MANIFEST_NAME, STATS_NAME, sha256_bytes, split_uri
-from locodata.format.manifest import (  # noqa: F401 - re-exported (public API of this module)
-    MAX_MANIFEST_BYTES,
-    SUPPORTED_MAJOR,
-    load_manifest,
-    newer_minor,
+from locodata.format.manifest import (
     parse_manifest,
-    unknown_fields,
 )
 from locodata.format.models import FeatureSpec, Manifest, RobotSpec
 from locodata.format.tables import EPISODE_COLUMNS, arrow_to_numpy, arrow_type, primitive_numpy
@@ -373,24 +364,14 @@ class Dataset:
         self._shard_cache.clear()
 
 
-def open_dataset(
-    uri: str | os.PathLike,
-    *,
-    cache_dir: str | os.PathLike | None = None,
-    storage_options: dict[str, Any] | None = None,
-) -> Dataset:
-    """Open a dataset from a local directory or any fsspec URL.
+def open_local(uri: str | os.PathLike) -> Dataset:
+    """Open a dataset in a local folder (or a ``file://`` URL); remote URLs go through
+    :func:`locodata.dataset.opener.open_dataset`.
 
-    Remote URLs (``hf://``, ``s3://`` …) read the manifest and episodes table first and fetch
-    shards only when a selection needs them (see :mod:`locodata.dataset.remote`);
-    ``storage_options`` go to the remote filesystem (e.g. ``{"endpoint_url": ...}`` for an S3-compatible store).
+    The manifest and the episodes table are read as a consistent pair: when a writer commits
+    between the two reads, the new pair is read instead.
     """
     text = os.fspath(uri)
-    remote = "://" in text and not text.startswith("file://")
-    if remote:
-        from locodata.dataset.remote import open_remote
-
-        return open_remote(text, cache_dir=cache_dir, storage_options=storage_options)
     fs, root = split_uri(text[len("file://"):] if text.startswith("file://") else text)
     manifest_path = f"{root}/{MANIFEST_NAME}"
     if not fs.exists(manifest_path):

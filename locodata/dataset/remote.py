@@ -255,7 +255,9 @@ def open_remote(
     """
     import fsspec
 
-    from locodata.dataset.reader import Dataset, parse_manifest, read_episodes_table
+    from locodata.dataset.reader import Dataset
+    from locodata.format.episodes import read_episodes_table
+    from locodata.format.manifest import parse_manifest
 
     uri = uri.rstrip("/")
     fs, root = remote_fs(uri, storage_options)

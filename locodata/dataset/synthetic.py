@@ -91,7 +91,7 @@ def make_synthetic_dataset(
 ):
     """Write a synthetic multi-robot dataset and return it opened."""
     from locodata import robots as registry
-    from locodata.dataset.reader import open_dataset
+    from locodata.dataset.opener import open_dataset
     from locodata.dataset.writer import DatasetWriter
 
     specs = [r if isinstance(r, RobotSpec) else registry.get(r) for r in robots]

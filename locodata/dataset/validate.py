@@ -17,17 +17,12 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from locodata.dataset.reader import (
-    load_episodes,
-    newer_minor,
-    parse_manifest,
-    read_episodes_table,
-    resolve_source,
-    unknown_fields,
-)
+from locodata.dataset.shards import resolve_source
 from locodata.errors import LocoDataError
+from locodata.format.episodes import load_episodes, read_episodes_table
 from locodata.format.features import FRAME_COLUMNS, REQUIRED_FEATURES
 from locodata.format.files import DATA_DIR, MANIFEST_NAME, check_relative, sha256_bytes, split_uri
+from locodata.format.manifest import newer_minor, parse_manifest, unknown_fields
 from locodata.format.models import FORMAT_VERSION, Manifest
 from locodata.format.tables import arrow_to_numpy, arrow_type
 
@@ -376,7 +371,7 @@ STATS_RTOL, STATS_ATOL = 1e-4, 1e-5
 
 def _rederive_stats(rep: _Report, root: str, path: str, stored: dict[str, Any]) -> None:
     """Recompute stats.json from the frames and report every entry that differs."""
-    from locodata.dataset.reader import open_dataset
+    from locodata.dataset.opener import open_dataset
     from locodata.dataset.stats import compute_stats
 
     try:

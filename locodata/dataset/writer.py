@@ -38,8 +38,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from locodata.dataset.commit import (  # noqa: F401 - re-exported (public API of this module)
-    LOCK_NAME,
+from locodata.dataset.commit import (
     compact,
     dataset_lock,
     dataset_meta,
@@ -50,7 +49,6 @@ from locodata.dataset.commit import (  # noqa: F401 - re-exported (public API of
     repair,
     shard_cost,
     write_episodes_and_manifest,
-    write_manifest,
 )
 from locodata.dataset.episode_fields import cast_checked, check_episode_fields
 from locodata.errors import RobotError, WriterError

@@ -127,7 +127,7 @@ def check_run(run: str | os.PathLike) -> dict[str, Any]:
 
 
 def _open_dataset(uri: str | os.PathLike, what: str):
-    from locodata.dataset.reader import open_dataset
+    from locodata.dataset.opener import open_dataset
 
     try:
         return open_dataset(uri)
@@ -352,7 +352,7 @@ def evaluate(
     """
     from locodata import robots as registry
     from locodata.compose.settings import PAPER_LABELS, paper_label
-    from locodata.experts import make_expert
+    from locodata.experts.registry import make_expert
     from locodata.sim.terrains import check_feasible, make_terrain
 
     started = time.perf_counter()

@@ -190,7 +190,7 @@ class JobRunner:
 
     def _attention_model(self):
         if self._model is None:
-            from locodata.bc.deploy.policy import load_model
+            from locodata.bc.checkpoint import load_model
 
             model, _, mean, std = load_model(self.config.policy)
             self._model = (model, mean.numpy(), std.numpy())
@@ -242,7 +242,7 @@ class JobRunner:
         return obs, info["privileged"]
 
     def _run_expert(self, robot: RobotSpec, states, obs_list, priv_list) -> None:
-        from locodata.experts import make_expert
+        from locodata.experts.registry import make_expert
 
         experts = []
         for st in states:

@@ -159,7 +159,8 @@ def needed_cells(settings: list[SettingLike]) -> dict[str, list[str]]:
 def collect_pools(root: Path, cells: dict[str, list[str]], scale: Scale, *, workers: int,
                   seed: int, reporter: Reporter) -> list[Path]:
     """Collect (or complete) the flat pool and the stair pool under ``root``."""
-    from locodata.collect.collection import ResumeMismatchError, collect
+    from locodata.collect.collection import collect
+    from locodata.collect.config import ResumeMismatchError
 
     pools = []
     stair_noise = scale.stair_noise
@@ -200,7 +201,7 @@ def _stair_heights_by_robot(pools: list[Path], robots: list[str]) -> dict[str, s
     """The stair heights at which each of ``robots`` has a successful episode in the pools."""
     import json
 
-    from locodata.dataset.reader import open_dataset
+    from locodata.dataset.opener import open_dataset
 
     have: dict[str, set[float]] = {r: set() for r in robots}
     for p in pools:
@@ -282,12 +283,13 @@ def stage_config(cfg: Any) -> dict[str, Any]:
 def train_setting(setting: str, data: Path, root: Path, scale: Scale, *, seed: int,
                   reporter: Reporter, threads: int | None = None) -> Path:
     """Train (or resume, or reuse) the policy of one setting."""
-    import locodata
-    from locodata.bc.training.trainer import TrainConfig, train
+    from locodata.bc.training.config import TrainConfig
+    from locodata.bc.training.trainer import train
+    from locodata.dataset.opener import open_dataset
 
     run = root / f"run-{setting}"
     # the loader draws with replacement when B exceeds the episodes: cap B at the data size
-    ds = locodata.open(str(data))
+    ds = open_dataset(str(data))
     batch = min(scale.train_batch, ds.num_episodes)
     layout, note = training_layout(scale, ds)
     cfg = TrainConfig(data=str(data), out=str(run), steps=scale.train_steps, batch=batch,

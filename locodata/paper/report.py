@@ -66,7 +66,7 @@ def _fmt_s(seconds: float) -> str:
 def comparison_markdown(outcomes: list[Any], shared: Any, scale: Any,
                         machine: dict[str, Any], *, command: str = "") -> str:
     """The whole report: per-setting tables (ours / paper), agreement, cost and machine."""
-    import locodata
+    from locodata.dataset.opener import open_dataset
 
     total = shared.collect + sum(o.times.total for o in outcomes)
     lines = [
@@ -121,7 +121,7 @@ def comparison_markdown(outcomes: list[Any], shared: Any, scale: Any,
         rows, agree, compared = setting_table(o.setting, o.results)
         lines += rows
         lines += ["", o.results.commands_note(), ""]
-        episodes = locodata.open(str(o.data)).num_episodes if o.data else 0
+        episodes = open_dataset(str(o.data)).num_episodes if o.data else 0
         cost_rows.append(
             f"| {o.setting} | {episodes} | {_fmt_s(o.times.compose)} | {_fmt_s(o.times.train)}"
             f" | {_fmt_s(o.times.eval)} | {agree}/{compared} |")

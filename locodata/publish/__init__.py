@@ -7,6 +7,7 @@ Example:
 
 from __future__ import annotations
 
-from locodata.publish.release import PublishError, PublishResult, publish
+from locodata.publish.release import publish
+from locodata.publish.target import PublishError, PublishResult
 
 __all__ = ["PublishError", "PublishResult", "publish"]

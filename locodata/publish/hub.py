@@ -18,11 +18,12 @@ from typing import Any
 
 from locodata.errors import require
 from locodata.format.files import CARD_NAME, DATA_DIR, MANIFEST_NAME
-from locodata.publish.release import (
+from locodata.publish.target import (
     LARGE_FOLDER_BYTES,
     LARGE_FOLDER_FILES,
     PublishError,
     PublishFile,
+    PublishOptions,
     PublishResult,
 )
 from locodata.version import __version__
@@ -137,6 +138,13 @@ def list_remote(api: Any, target: HubTarget) -> dict[str, RemoteEntry]:
             if isinstance(item, RepoFile)}
 
 
+def hub_target(files: list[PublishFile], root: Path, uri: str,
+               options: PublishOptions) -> PublishResult:
+    """The :class:`~locodata.publish.target.PublishTarget` of ``hf://`` URLs."""
+    return publish_hub(files, root, uri, private=options.private, message=options.message,
+                       large_folder=options.large_folder, token=options.token)
+
+
 def publish_hub(
     files: list[PublishFile],
     root: Path,
@@ -204,7 +212,7 @@ def _upload_data_large(api: Any, target: HubTarget, root: Path, paths: list[str]
 
 
 def _default_message(root: Path) -> str:
-    from locodata.dataset.reader import load_manifest
+    from locodata.format.manifest import load_manifest
 
     m = load_manifest(root / MANIFEST_NAME)
     return (f"Publish {m.name}: {m.counts.episodes} episodes, {m.counts.frames} frames"

@@ -33,10 +33,10 @@ def check_replay(uri: str | os.PathLike, *, episodes: int, seed: int = 0,
     frame and feature that differ), or whose perturbation cannot be re-drawn from its seed, and
     a warning when the dataset has no replayable episodes.
     """
-    import locodata
+    from locodata.dataset.opener import open_dataset
     from locodata.errors import LocoDataError
 
-    ds = locodata.open(uri)
+    ds = open_dataset(uri)
     rows = [r for r in ds.episode_rows() if r["seed"] is not None and r["perturbation"]]
     if not rows:
         return [Problem("warning", "episodes.parquet", "no sim episodes to replay (needs a seed"
@@ -82,7 +82,7 @@ def engine_warnings(manifest: Any) -> list[Problem]:
 
 def _replay_one(ds: Any, rec: dict[str, Any], collect: dict[str, Any], atol: float) -> str:
     """'' when the episode replays; else what differs."""
-    from locodata.sim import LocoEnv
+    from locodata.sim.env import LocoEnv
 
     pert = rec["perturbation"]
     length = int(rec["length"])

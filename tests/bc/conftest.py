@@ -25,6 +25,7 @@ def syn_ds(tmp_path_factory):
 def trained_run(syn_ds, tmp_path_factory):
     """A run trained for a few epochs (small model, window 100 kept)."""
     from bc_helpers import SMALL_MODEL
+
     from locodata.bc import TrainConfig, train
 
     torch.set_num_threads(1)

@@ -6,10 +6,10 @@ import json
 
 import numpy as np
 import pytest
+
 from locodata.bc import Policy, export_onnx, load_model
 from locodata.bc.deploy.export import compare_rollout
 from locodata.bc.deploy.step import PolicyStep
-
 from locodata.errors import LocoDataError
 
 onnx = pytest.importorskip("onnx")
@@ -81,8 +81,9 @@ def test_batched_onnx_envs_with_partial_reset_equal_torch(onnx_run, syn_ds):
 def test_runner_reads_state_names_and_dtypes_from_the_graph(tmp_path):
     """Any state layout runs (e.g. graphs exported before the state changed): here a float
     counter and an int64 counter, each stepped by the graph, with a partial reset between."""
-    from locodata.bc.deploy.export import OnnxRunner
     from onnx import TensorProto, helper
+
+    from locodata.bc.deploy.export import OnnxRunner
 
     one_f = helper.make_tensor("one_f", TensorProto.FLOAT, [], [1.0])
     one_i = helper.make_tensor("one_i", TensorProto.INT64, [], [1])

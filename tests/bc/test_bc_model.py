@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 import torch
-from locodata.bc import GroqLoco, GroqLocoConfig, PolicyStep, ReferenceRunner
 
+from locodata.bc import GroqLoco, GroqLocoConfig, PolicyStep, ReferenceRunner
 from locodata.errors import LocoDataError
 
 TOL = 1e-5

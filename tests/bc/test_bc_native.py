@@ -7,10 +7,10 @@ import shutil
 
 import numpy as np
 import pytest
+
 from locodata.bc import NativeRunner, Policy, export_native, load_model
 from locodata.bc.deploy.native import NATIVE_NAME, compare_rollout, read_native
 from locodata.bc.deploy.step import PolicyStep
-
 from locodata.errors import LocoDataError
 
 pytest.importorskip("numba")
@@ -51,6 +51,7 @@ def test_torch_and_compiled_step_agree_over_500_steps(native_run):
 ], ids=["paper", "emb48-gru16", "emb16-gru48-w1", "mlp3"])
 def test_random_models_of_other_sizes_agree(tmp_path, sizes, steps):
     import torch
+
     from locodata.bc.deploy.native import expected_sizes, step_arrays
     from locodata.bc.training.network import GroqLoco, GroqLocoConfig
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from locodata.bc import ObservationBuilder, Policy, load_model
 
 import locodata
 from locodata import robots
+from locodata.bc import ObservationBuilder, Policy, load_model
 from locodata.errors import LocoDataError
 from locodata.format.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
 from locodata.format.layouts import Layout, Term, get_layout

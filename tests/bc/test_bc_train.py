@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 from bc_helpers import SMALL_MODEL
-from locodata.bc import TrainConfig, Trainer, train
-from locodata.bc import checkpoint as ck
 
 import locodata
+from locodata.bc import TrainConfig, Trainer, train
+from locodata.bc import checkpoint as ck
 from locodata.errors import LocoDataError, SelectionError
 from locodata.format.layouts import Layout, Term, register_layout
 

@@ -8,7 +8,7 @@ import pytest
 
 import locodata
 from locodata.cli.core import info_dict
-from locodata.compose.composer import PRESETS, paper_label
+from locodata.compose.settings import PRESETS, paper_label
 from locodata.dataset.stats import compute_stats
 from locodata.robots import list_robots
 

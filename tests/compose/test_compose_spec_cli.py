@@ -8,7 +8,7 @@ import pytest
 
 import locodata
 from locodata.cli import main
-from locodata.compose.composer import load_setting_file, resolve_setting
+from locodata.compose.settings import load_setting_file, resolve_setting
 from locodata.errors import SelectionError
 
 YAML_SPEC = """\

@@ -12,9 +12,9 @@ os.environ.setdefault("HF_HOME", tempfile.mkdtemp(prefix="locodata-test-hf-"))
 import datasets  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
-from locodata.converters.hf import hf_features, shard_files, to_hf_dataset  # noqa: E402
 
 import locodata  # noqa: E402
+from locodata.converters.hf import hf_features, shard_files, to_hf_dataset  # noqa: E402
 from locodata.dataset.synthetic import make_synthetic_dataset  # noqa: E402
 from locodata.errors import SelectionError  # noqa: E402
 from locodata.format.features import FRAME_COLUMNS  # noqa: E402
@@ -53,7 +53,7 @@ def test_load_dataset_reads_shards_with_correct_features(pool):
 
 
 def test_to_hf_dataset_frames_robot_and_layout(pool):
-    hf = locodata.to_hf_dataset(pool.uri, layout="groq57")
+    hf = to_hf_dataset(pool.uri, layout="groq57")
     assert len(hf) == pool.num_frames
     assert list(hf.features)[: len(FRAME_COLUMNS)] == list(FRAME_COLUMNS)
     assert hf.features["robot_id"] == datasets.Value("string")

@@ -10,10 +10,10 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from locodata.converters.lerobot import from_lerobot, load_mapping, to_lerobot
-from locodata.converters.staging import OutputExistsError
 
 from locodata.cli import main
+from locodata.converters.lerobot import from_lerobot, load_mapping, to_lerobot
+from locodata.converters.staging import OutputExistsError
 from locodata.dataset.synthetic import make_synthetic_dataset
 from locodata.errors import FormatError, LocoDataError
 

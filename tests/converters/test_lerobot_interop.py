@@ -17,9 +17,9 @@ os.environ.setdefault("HF_HOME", tempfile.mkdtemp(prefix="locodata-test-hf-"))
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
-from locodata.converters.lerobot import from_lerobot, task_text, to_lerobot  # noqa: E402
 
 import locodata  # noqa: E402
+from locodata.converters.lerobot import from_lerobot, task_text, to_lerobot  # noqa: E402
 from locodata.dataset.synthetic import make_synthetic_dataset  # noqa: E402
 
 WINDOW = 6

@@ -8,10 +8,10 @@ import sys
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from locodata.converters.lerobot import from_lerobot, task_text, to_lerobot
 
 import locodata
 from locodata.cli import main
+from locodata.converters.lerobot import from_lerobot, task_text, to_lerobot
 from locodata.dataset.synthetic import make_synthetic_dataset, synthetic_episode
 from locodata.format.features import REQUIRED_FEATURES
 from locodata.format.layouts import get_layout

@@ -8,8 +8,8 @@ import shutil
 import mcap.reader as mcap_reader
 import mcap.writer as mcap_writer
 import pytest
-from locodata.converters.mcap import McapConversionError, from_mcap, to_mcap
 
+from locodata.converters.mcap import McapConversionError, from_mcap, to_mcap
 from locodata.dataset.synthetic import make_synthetic_dataset
 from locodata.errors import LocoDataError
 
@@ -116,8 +116,9 @@ def test_wrong_shape(exported, tmp_path, profile):
             msg = json.loads(data)
             msg["position"] = msg["position"][:11]
             return json.dumps(msg).encode()
-        from locodata.converters.mcap.schemas import JOINT_STATE, ros2_msgdef
         from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
+
+        from locodata.converters.mcap.schemas import JOINT_STATE, ros2_msgdef
 
         msg = generate_dynamic(JOINT_STATE, ros2_msgdef(JOINT_STATE))[JOINT_STATE](data)
         return serialize_dynamic(JOINT_STATE, ros2_msgdef(JOINT_STATE))[JOINT_STATE]({

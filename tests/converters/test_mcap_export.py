@@ -9,12 +9,13 @@ import mcap.reader as mcap_reader
 import mcap_ros2.decoder as ros2_decoder
 import numpy as np
 import pytest
+from mcap_ros2._dynamic import serialize_dynamic
+
 from locodata.converters.mcap import schemas as mcap_schemas
 from locodata.converters.mcap import to_mcap
 from locodata.converters.mcap.cdr import CdrTemplate
-from locodata.converters.mcap.channels import GRAVITY, channel_plan
-from mcap_ros2._dynamic import serialize_dynamic
-
+from locodata.converters.mcap.channels import GRAVITY
+from locodata.converters.mcap.plan import channel_plan
 from locodata.dataset.synthetic import make_synthetic_dataset
 
 JSON_TOPICS = {

@@ -8,10 +8,10 @@ import mcap_ros2.writer as ros2_writer
 import numpy as np
 import pytest
 import yaml
-from locodata.converters.mcap import McapConversionError, from_mcap, to_mcap
-from locodata.converters.mcap.schemas import ros2_msgdef
 
 import locodata
+from locodata.converters.mcap import McapConversionError, from_mcap, to_mcap
+from locodata.converters.mcap.schemas import ros2_msgdef
 from locodata.dataset.synthetic import make_synthetic_dataset
 
 T0 = 1_700_000_000 * 10**9  # a realistic wall-clock epoch, ns

@@ -6,13 +6,13 @@ import mcap  # noqa: F401 - the mcap extra (in dev) must be installed
 import mcap_ros2  # noqa: F401 - the mcap extra (in dev) must be installed
 import numpy as np
 import pytest
-from locodata.converters.mcap import from_mcap, to_mcap
 
 import locodata
-from locodata.dataset.reader import load_manifest
+from locodata.converters.mcap import from_mcap, to_mcap
+from locodata.dataset.commit import write_manifest
 from locodata.dataset.synthetic import make_synthetic_dataset, synthetic_episode
-from locodata.dataset.writer import write_manifest
 from locodata.format.files import MANIFEST_NAME
+from locodata.format.manifest import load_manifest
 from locodata.format.models import FeatureSpec
 from locodata.format.terrain import TerrainSpec
 

@@ -31,6 +31,7 @@ def setting4(eval_pool, tmp_path_factory):
 def tiny_run(setting4, tmp_path_factory):
     """A GRoQ-LoCO run trained for two epochs on setting 4 (tiny model, window 12)."""
     import torch
+
     from locodata.bc import TrainConfig, train
 
     torch.set_num_threads(1)

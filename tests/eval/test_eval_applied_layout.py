@@ -13,8 +13,8 @@ from tests_eval_helpers import TINY_MODEL, TINY_WINDOW  # noqa: E402
 @pytest.fixture(scope="module")
 def applied_run(tmp_path_factory):
     import torch
-    from locodata.bc import TrainConfig, train
 
+    from locodata.bc import TrainConfig, train
     from locodata.dataset.synthetic import make_synthetic_dataset
 
     root = tmp_path_factory.mktemp("applied")
@@ -30,7 +30,6 @@ def applied_run(tmp_path_factory):
 
 def test_the_run_feeds_back_its_own_actions(applied_run):
     from locodata.bc.deploy.policy import Policy
-
     from locodata.eval.evaluate import check_run
 
     cfg = check_run(applied_run)

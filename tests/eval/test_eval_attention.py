@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch  # noqa: F401 - the bc extra (in dev) must be installed
-from locodata.bc import Policy
-from locodata.bc.deploy.attention import attention_weights, run_attention_weights
-from locodata.bc.deploy.policy import load_model
 from tests_eval_helpers import TINY_WINDOW
+
+from locodata.bc import Policy
+from locodata.bc.checkpoint import load_model
+from locodata.bc.deploy.attention import attention_weights, run_attention_weights
 
 
 def test_weights_come_from_the_same_computation_as_the_policy(tiny_run):

@@ -62,8 +62,7 @@ def test_a_rerun_with_another_protocol_is_refused_at_the_evaluation(finished):
 
 def test_the_training_stage_key_ignores_the_schedule_under_the_constant_rate():
     pytest.importorskip("torch")
-    from locodata.bc.training.trainer import TrainConfig
-
+    from locodata.bc.training.config import TrainConfig
     from locodata.paper.pipeline import stage_config
 
     constant = stage_config(TrainConfig(data="d", out="o", threads=1))

@@ -89,7 +89,6 @@ def test_exported_backends_run_the_same_episodes(tiny_run, tmp_path, monkeypatch
     import shutil
 
     from locodata.bc import export_native, export_onnx
-
     from locodata.eval.evaluate import EvalError
 
     run = tmp_path / "run"

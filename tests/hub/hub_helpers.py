@@ -11,8 +11,8 @@ import pyarrow.parquet as pq
 
 def make_view(source: Path, out: Path, robot: str) -> Path:
     """A hand-built view of ``source``'s episodes of ``robot`` (shards stay in the source)."""
-    from locodata.dataset.reader import load_manifest
     from locodata.format.files import EPISODES_NAME, MANIFEST_NAME, atomic_write_bytes, sha256_bytes
+    from locodata.format.manifest import load_manifest
     from locodata.format.models import Counts, FileInfo, Manifest, Provenance, SourceRef
     from locodata.format.tables import EPISODE_SCHEMA
 

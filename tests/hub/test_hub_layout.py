@@ -21,7 +21,8 @@ from locodata.publish.hub import (
     parse_hf_uri,
     plan_hub_operations,
 )
-from locodata.publish.release import PublishError, publish_files
+from locodata.publish.release import publish_files
+from locodata.publish.target import PublishError
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,8 @@ from hub_helpers import make_view
 import locodata
 from locodata.cli import main
 from locodata.errors import FormatError
-from locodata.publish.release import JOURNAL_NAME, PublishError
+from locodata.publish.bucket import JOURNAL_NAME
+from locodata.publish.target import PublishError
 
 
 def _same_frames(a, b) -> None:

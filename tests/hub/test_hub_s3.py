@@ -13,7 +13,7 @@ import locodata
 from locodata.cli import main
 from locodata.dataset.remote import locator_of, open_remote, prefetch
 from locodata.errors import FormatError
-from locodata.publish.release import PublishError
+from locodata.publish.target import PublishError
 
 
 def _publish(pool, s3, prefix="pool"):

@@ -25,7 +25,6 @@ COLLECT_ARGS = ["--robots", "go1", "--terrains", "flat", "--episodes", "3", "--s
 def build_sources(root: Path) -> dict[str, Path]:
     """The read-only inputs of every scenario (built once)."""
     from locodata.converters.lerobot import to_lerobot
-
     from locodata.dataset.synthetic import make_synthetic_dataset
 
     root.mkdir(parents=True, exist_ok=True)

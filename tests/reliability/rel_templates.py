@@ -75,9 +75,8 @@ def build_lerobot_template(dataset: Path, root: Path) -> dict[str, Template]:
 
 def build_mcap_templates(dataset: Path, root: Path) -> dict[str, Template]:
     """One exported episode file per profile (json, ros2)."""
-    from locodata.converters.mcap import to_mcap
-
     import locodata
+    from locodata.converters.mcap import to_mcap
 
     ds = locodata.open(dataset).select(episodes=[0])
     out = {}
@@ -90,10 +89,10 @@ def build_mcap_templates(dataset: Path, root: Path) -> dict[str, Template]:
 
 def build_rosbag_template(root: Path) -> Template:
     """A 1 s rosbag2-style recording written by mcap-ros2-support, and its topic mapping."""
-    from locodata.converters.mcap.schemas import ros2_msgdef
     from mcap_ros2.writer import Writer
 
     import locodata
+    from locodata.converters.mcap.schemas import ros2_msgdef
 
     root.mkdir(parents=True, exist_ok=True)
     spec = locodata.robots.get("go1")

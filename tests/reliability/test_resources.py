@@ -44,7 +44,7 @@ def test_compaction_bounds_shards_by_their_size_in_memory(tmp_path):
     import numpy as np
 
     import locodata
-    from locodata.dataset.writer import frame_row_bytes
+    from locodata.dataset.commit import frame_row_bytes
     from locodata.format.features import REQUIRED_FEATURES
 
     root = tmp_path / "zeros"

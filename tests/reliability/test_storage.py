@@ -165,8 +165,9 @@ def commands(pool: Path, setting: Path, out: Path) -> dict[str, list[str]]:
 
 @pytest.fixture(scope="module")
 def inputs(pool):
-    from locodata.converters.lerobot import to_lerobot
     from rel_scenarios import SETTING
+
+    from locodata.converters.lerobot import to_lerobot
 
     lerobot = pool.parent / "pool-lerobot"
     if not lerobot.exists():

@@ -15,7 +15,8 @@ import ray
 
 import locodata
 from locodata.cli import main
-from locodata.collect.collection import CollectError, collect, episode_seed
+from locodata.collect.collection import collect
+from locodata.collect.config import CollectError, episode_seed
 
 HERE = Path(__file__).parent
 ARGS = dict(robots="go1", terrains="flat", episodes=3, seconds=1.0, pushes=True, seed=11)

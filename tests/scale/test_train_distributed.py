@@ -12,10 +12,11 @@ import numpy as np
 import pytest
 import safetensors  # noqa: F401 - the bc extra (in dev) must be installed
 import torch
+
 from locodata.bc.checkpoint import load_tensors
 from locodata.bc.training import distributed as dd
-from locodata.bc.training.trainer import TrainConfig, Trainer
-
+from locodata.bc.training.config import TrainConfig
+from locodata.bc.training.trainer import Trainer
 from locodata.errors import LocoDataError
 
 STEPS, BATCH, SEED = 3, 5, 2  # batch 5 over 2 ranks: 3 + 2 episodes, unequal frame counts

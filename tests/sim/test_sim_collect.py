@@ -9,7 +9,8 @@ import pytest
 
 import locodata
 from locodata.cli import main
-from locodata.collect.collection import collect, episode_seed
+from locodata.collect.collection import collect
+from locodata.collect.config import episode_seed
 from locodata.format.features import PRIVILEGED_FEATURE_NAMES
 
 ARGS = dict(robots="go1,b2", terrains="flat", episodes=2, seconds=1.0, pushes=True)

@@ -10,8 +10,8 @@ import pytest
 
 import locodata
 from locodata.cli import main
-from locodata.collect.collection import collect, make_config
-from locodata.collect.config import CollectConfig
+from locodata.collect.collection import collect
+from locodata.collect.config import CollectConfig, make_config
 
 MIXED = dict(robots="go1", terrains="flat,stairs:0.13", episodes=1, seconds=0.5)
 

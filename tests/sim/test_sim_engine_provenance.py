@@ -10,7 +10,8 @@ import mujoco
 import pytest
 
 import locodata
-from locodata.collect.collection import ResumeMismatchError, collect
+from locodata.collect.collection import collect
+from locodata.collect.config import ResumeMismatchError
 from locodata.errors import SelectionError
 from locodata.sim.robot_model import DECIMATION, SIM_DT, simulator_record
 
