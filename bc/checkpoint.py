@@ -25,12 +25,14 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from locodata.errors import FormatError, LocoDataError, require
+from locodata.format.files import sha256_file
 
 if TYPE_CHECKING:
     import torch
@@ -60,7 +62,6 @@ PREVIOUS_SUFFIX = ".prev"
 
 def keep_previous_checkpoint(run: str | os.PathLike) -> None:
     """Keep the current checkpoint files as ``*.prev`` (a later save replaces the originals)."""
-    import shutil
 
     run = Path(run)
     if not all((run / n).exists() for n in CHECKPOINT_FILES):
@@ -117,7 +118,7 @@ def read_json(path: str | os.PathLike) -> Any:
 def save_tensors(path: str | os.PathLike, tensors: dict[str, torch.Tensor],
                  metadata: dict[str, str] | None = None) -> None:
     """safetensors file, written atomically."""
-    from safetensors.torch import save
+    from safetensors.torch import save  # noqa: PLC0415 - safetensors (the bc extra)
 
     flat = {k: v.detach().contiguous().cpu() for k, v in tensors.items()}
     _atomic_write_bytes(Path(path), save(flat, metadata=metadata))
@@ -125,7 +126,7 @@ def save_tensors(path: str | os.PathLike, tensors: dict[str, torch.Tensor],
 
 def load_tensors(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
     """``(tensors, metadata)`` of a safetensors file."""
-    from safetensors import safe_open
+    from safetensors import safe_open  # noqa: PLC0415 - safetensors (the bc extra)
 
     path = Path(path)
     if not path.exists():
@@ -140,7 +141,7 @@ def load_tensors(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict
 
 def optimizer_tensors(opt: torch.optim.Optimizer, names: dict[int, str]) -> dict[str, torch.Tensor]:
     """Flatten Adam's per-parameter state as ``{param_name/key: tensor}``."""
-    import torch
+    import torch  # noqa: PLC0415 - torch (the bc extra)
 
     out = {}
     for group in opt.param_groups:
@@ -177,7 +178,6 @@ def check_run_dir(run: str | os.PathLike) -> Path:
 
 def weights_digest(run: str | os.PathLike) -> str:
     """SHA-256 of ``RUN/model.safetensors`` (stored in exports to detect stale ones)."""
-    from locodata.format.files import sha256_file
 
     return sha256_file(Path(run) / WEIGHTS_NAME)
 
@@ -185,7 +185,7 @@ def weights_digest(run: str | os.PathLike) -> str:
 def load_model(run: str | os.PathLike):
     """``(model, config dict, obs_mean, obs_std)`` of a run (torch)."""
     torch = require("torch", "bc")
-    from locodata.bc.training.network import GroqLoco, GroqLocoConfig
+    from locodata.bc.training.network import GroqLoco, GroqLocoConfig  # noqa: PLC0415
 
     path = check_run_dir(run)
     cfg = read_json(path / CONFIG_NAME)

@@ -31,6 +31,7 @@ from locodata.errors import SelectionError, require
 from locodata.format.features import FRAME_COLUMNS
 from locodata.format.layouts import Layout, get_layout
 from locodata.format.models import FeatureSpec, Manifest
+from locodata.format.tables import arrow_to_numpy
 
 ROBOT_COLUMN = "robot_id"
 OBS_COLUMN = "observation"
@@ -97,7 +98,7 @@ def to_hf_dataset(
         ``datasets.Dataset`` with the frame columns, every feature, and the extra columns.
     """
     datasets = _datasets()
-    from datasets.table import InMemoryTable
+    from datasets.table import InMemoryTable  # noqa: PLC0415 - datasets (the lerobot extra)
 
     ds = ds_or_path if isinstance(ds_or_path, Dataset) else open_dataset(ds_or_path)
     if ds.num_episodes == 0:
@@ -148,7 +149,6 @@ def to_hf_dataset(
 
 
 def _layout_column(ds: Dataset, layout: Layout, table: pa.Table) -> np.ndarray:
-    from locodata.format.tables import arrow_to_numpy
 
     layout.widths(ds.features)
     cols = {n: arrow_to_numpy(table[n], ds.features[n]) for n in layout.features}

@@ -17,6 +17,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from locodata.errors import LocoDataError
+from locodata.format.files import remove_stale_staging, replace_dir, staging_prefix
 
 
 class OutputExistsError(LocoDataError):
@@ -38,7 +39,6 @@ def check_target(out: str | os.PathLike, *, overwrite: bool) -> Path:
 @contextlib.contextmanager
 def staged_output(out: str | os.PathLike, *, overwrite: bool = False) -> Iterator[Path]:
     """Yield a temp folder beside ``out``: on success it replaces ``out``, on error it is gone."""
-    from locodata.format.files import remove_stale_staging, staging_prefix
 
     target = check_target(out, overwrite=overwrite)
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -50,7 +50,6 @@ def staged_output(out: str | os.PathLike, *, overwrite: bool = False) -> Iterato
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    from locodata.format.files import replace_dir
 
     try:
         replace_dir(tmp, target)

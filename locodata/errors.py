@@ -7,6 +7,9 @@ prints that line and exits non-zero; it never shows a traceback for these.
 
 from __future__ import annotations
 
+import importlib
+import os
+
 
 class LocoDataError(Exception):
     """Base class of every error locodata raises on purpose."""
@@ -68,8 +71,6 @@ def require(module: str, extra: str):
     A module that is installed but raises on import (MuJoCo with ``MUJOCO_GL=osmesa`` and no
     OSMesa library, for one) gives a :class:`BrokenDependencyError` with the cause in one line.
     """
-    import importlib
-    import os
 
     try:
         return importlib.import_module(module)

@@ -21,9 +21,11 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from locodata.bc.checkpoint import load_model
 from locodata.bc.training.network import GroqLoco
 from locodata.bc.training.reference import ReferenceRunner
 from locodata.dataset.stats import normalize_observation
+from locodata.errors import LocoDataError
 
 BLOCKS = ("obs", "gru")
 
@@ -66,8 +68,6 @@ def run_attention_weights(run: str | os.PathLike, raw_obs: np.ndarray) -> dict[s
 
     The vectors are normalised with the run's stored statistics, as the deployed policy does.
     """
-    from locodata.bc.checkpoint import load_model
-    from locodata.errors import LocoDataError
 
     model, _, mean, std = load_model(run)
     x = np.asarray(raw_obs, np.float32)

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from locodata.bc import checkpoint as ck
-from locodata.bc.checkpoint import STATE_NAMES, STEP_FORMAT, weights_digest
+from locodata.bc.checkpoint import STATE_NAMES, STEP_FORMAT, load_model, weights_digest
 from locodata.errors import LocoDataError, require
 
 OPSET = 17
@@ -45,12 +45,12 @@ def export_onnx(run: str | os.PathLike, path: str | os.PathLike | None = None, *
     """
     torch = require("torch", "bc")
     onnx = require("onnx", "bc")
-    from locodata.bc.checkpoint import load_model
-    from locodata.bc.deploy.step import PolicyStep
 
     run = ck.check_run_dir(run)
     out = Path(path) if path is not None else run / ck.ONNX_NAME
     model, cfg, mean, std = load_model(run)
+    from locodata.bc.deploy.step import PolicyStep  # noqa: PLC0415 - needs torch (the bc extra)
+
     step = PolicyStep(model, mean, std).eval()
     state = step.initial_state(1)
     obs = mean[None].clone()
@@ -197,7 +197,7 @@ def rollout_difference(step: Any, runner: Any, steps: int, *, seed: int = 0) -> 
     """Largest action difference between torch ``step`` and a runner (``reset``/``step``) over
     a rollout on random raw observations around the data's statistics (NaN if the runner
     refuses a step)."""
-    import torch
+    import torch  # noqa: PLC0415 - torch (the bc extra)
 
     rng = np.random.default_rng(seed)
     num_envs = runner.num_envs

@@ -22,8 +22,9 @@ from typing import Any
 import numpy as np
 
 from locodata.bc import checkpoint as ck
-from locodata.bc.checkpoint import STEP_FORMAT, weights_digest
-from locodata.bc.deploy.native_kernel import ARRAYS, N_DIMS
+from locodata.bc.checkpoint import STEP_FORMAT, load_model, weights_digest
+from locodata.bc.deploy.export import rollout_difference
+from locodata.bc.deploy.native_kernel import ARRAYS, N_DIMS, step_kernel, work_size
 from locodata.errors import LocoDataError, require
 
 
@@ -64,7 +65,7 @@ def step_arrays(model: Any, step: Any) -> tuple[np.ndarray, np.ndarray, np.ndarr
     """``(params, offs, dims)`` for the kernel from a model and its
     :class:`~locodata.bc.deploy.step.PolicyStep` (encoder, GRU and head are taken from the step, the
     attention projections from the model)."""
-    import torch
+    import torch  # noqa: PLC0415 - torch (the bc extra)
 
     def np32(t) -> np.ndarray:
         return np.ascontiguousarray(t.detach().cpu().numpy(), np.float32)
@@ -104,7 +105,7 @@ def _attention_parts(att: Any, pe: Any) -> dict[str, Any]:
 def _gru_parts(step: Any) -> dict[str, Any]:
     """The step's one-matmul GRU (``[x; h] -> [r+z pre-activations, n_x, n_h]``, zero blocks
     included) split back into torch's ``x -> [r, z, n]`` and ``h -> [r, z, n]`` (no zeros)."""
-    import torch
+    import torch  # noqa: PLC0415 - torch (the bc extra)
 
     G = step.gru_hidden
     X = step.w_gru.shape[0] - G
@@ -129,12 +130,12 @@ def export_native(run: str | os.PathLike, path: str | os.PathLike | None = None,
         The written path.
     """
     require("torch", "bc")
-    from locodata.bc.checkpoint import load_model
-    from locodata.bc.deploy.step import PolicyStep
 
     run = ck.check_run_dir(run)
     out = Path(path) if path is not None else run / NATIVE_NAME
     model, cfg, mean, std = load_model(run)
+    from locodata.bc.deploy.step import PolicyStep  # noqa: PLC0415 - needs torch (the bc extra)
+
     step = PolicyStep(model, mean, std).eval()
     params, offs, dims = step_arrays(model, step)
     meta = {"format": NATIVE_FORMAT, "step_format": STEP_FORMAT,
@@ -202,7 +203,6 @@ class NativeRunner:
 
     def __init__(self, path: str | os.PathLike, num_envs: int = 1) -> None:
         require("numba", "bc")
-        from locodata.bc.deploy.native_kernel import step_kernel, work_size
 
         f = read_native(path)
         self.meta = f["meta"]
@@ -247,6 +247,5 @@ class NativeRunner:
 def compare_rollout(step: Any, path: str | os.PathLike, steps: int, *, seed: int = 0,
                     num_envs: int = 2) -> float:
     """Largest action difference between torch ``step`` and the compiled file over a rollout."""
-    from locodata.bc.deploy.export import rollout_difference
 
     return rollout_difference(step, NativeRunner(path, num_envs=num_envs), steps, seed=seed)

@@ -31,8 +31,11 @@ from typing import Any
 
 import numpy as np
 
+from locodata import robots
 from locodata.bc import checkpoint as ck
+from locodata.bc.deploy.export import OnnxRunner, check_export_current
 from locodata.errors import LocoDataError, require
+from locodata.format.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
 from locodata.format.layouts import ROBOT_ENCODING, Layout
 from locodata.format.models import RobotSpec
 
@@ -216,12 +219,11 @@ class Policy:
         if backend == "torch":
             runner: Any = _TorchRunner(path, num_envs, threads)
         elif backend == "numba":
-            from locodata.bc.deploy.native import NATIVE_NAME, NativeRunner, check_native_current
+            from locodata.bc.deploy.native import NATIVE_NAME, NativeRunner, check_native_current  # noqa: PLC0415
 
             runner = NativeRunner(path / NATIVE_NAME, num_envs)
             check_native_current(path, runner.meta)
         else:
-            from locodata.bc.deploy.export import OnnxRunner, check_export_current
 
             runner = OnnxRunner(path / ck.ONNX_NAME, num_envs, threads or 1)
             check_export_current(path, runner)
@@ -293,13 +295,11 @@ class Policy:
 def _robot(robot: str | RobotSpec | None) -> RobotSpec | None:
     if robot is None or isinstance(robot, RobotSpec):
         return robot
-    from locodata import robots
 
     return robots.get(robot)
 
 
 def _term_widths(layout: Layout, cfg: dict[str, Any]) -> list[int]:
-    from locodata.format.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
 
     widths = layout.widths({**REQUIRED_FEATURES, **OPTIONAL_FEATURES})
     if sum(widths) != cfg["model"]["obs_dim"]:
@@ -313,12 +313,13 @@ class _TorchRunner:
 
     def __init__(self, run: Path, num_envs: int, threads: int | None) -> None:
         torch = require("torch", "bc")
-        from locodata.bc.deploy.step import PolicyStep
 
         if threads:
             torch.set_num_threads(threads)
         model, _, mean, std = ck.load_model(run)
         self.torch = torch
+        from locodata.bc.deploy.step import PolicyStep  # noqa: PLC0415 - needs torch (the bc extra)
+
         self.step_module = PolicyStep(model, mean, std).eval()
         self.num_envs = num_envs
         self.state = list(self.step_module.initial_state(num_envs))

@@ -35,6 +35,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
+from locodata.dataset.batch import Batch
+from locodata.dataset.loader import Loader
 from locodata.errors import LocoDataError
 
 if TYPE_CHECKING:
@@ -90,7 +92,7 @@ def init_distributed(backend: str = "auto", device: str = "cpu",
     Raises:
         LocoDataError: variables missing, NCCL without a GPU, or an unknown backend.
     """
-    import torch.distributed as dist
+    import torch.distributed as dist  # noqa: PLC0415 - torch (the bc extra)
 
     if backend not in BACKENDS:
         raise LocoDataError(f"unknown distributed backend '{backend}' ({', '.join(BACKENDS)})")
@@ -124,7 +126,7 @@ def shutdown(wait_for_peers: bool = False) -> None:
             aborted in native code ("terminate called without an active exception", SIGABRT;
             seen in the torchrun test, rarely); after a failure there is nobody to wait for.
     """
-    import torch.distributed as dist
+    import torch.distributed as dist  # noqa: PLC0415 - torch (the bc extra)
 
     if dist.is_available() and dist.is_initialized():
         if wait_for_peers:
@@ -148,7 +150,6 @@ def epoch_rng(seed: int, epoch: int, rank: int) -> np.random.Generator:
 def rank_loader(ds: Any, *, layout: Any, stats: Any, batch: int, seed: int, rank: int,
                 world_size: int) -> Loader:
     """The loader rank ``rank`` of a ``world_size`` job trains from (normalised episodes)."""
-    from locodata.dataset.loader import Loader
 
     return Loader(ds, layout=layout, batch_size=rank_batch_size(batch, rank, world_size),
                   mode="episodes", normalize=True, stats=stats, seed=seed, rank=rank,
@@ -162,7 +163,6 @@ def global_batch(loaders: Sequence[Loader], seed: int, epoch: int) -> Batch:
     process: ``Trainer.train_epoch(batch=global_batch(...))``. ``robot_index`` indexes the
     sorted union of the loaders' robot lists.
     """
-    from locodata.dataset.batch import Batch
 
     parts = [ld.sample(epoch_rng(seed, epoch, r)) for r, ld in enumerate(loaders)]
     robots = sorted({rid for ld in loaders for rid in ld.robot_list})
@@ -207,7 +207,7 @@ def optimizer_state_to(opt: torch.optim.Optimizer, device: torch.device) -> None
 
 def all_reduce_sum(values: Sequence[float], device: torch.device) -> list[float]:
     """Elementwise sum of ``values`` over the ranks (float64)."""
-    import torch.distributed as dist
+    import torch.distributed as dist  # noqa: PLC0415 - torch (the bc extra)
 
     t = torch.tensor(list(values), dtype=torch.float64, device=device)
     dist.all_reduce(t, op=dist.ReduceOp.SUM)
@@ -216,7 +216,7 @@ def all_reduce_sum(values: Sequence[float], device: torch.device) -> list[float]
 
 def all_reduce_max(value: int, device: torch.device) -> int:
     """The maximum of ``value`` over the ranks."""
-    import torch.distributed as dist
+    import torch.distributed as dist  # noqa: PLC0415 - torch (the bc extra)
 
     t = torch.tensor([int(value)], dtype=torch.int64, device=device)
     dist.all_reduce(t, op=dist.ReduceOp.MAX)
@@ -250,7 +250,7 @@ class GradientAverager:
         self._chunk = 0
 
     def __call__(self) -> None:
-        import torch.distributed as dist
+        import torch.distributed as dist  # noqa: PLC0415 - torch (the bc extra)
 
         if self._chunk >= len(self._weights):
             raise LocoDataError("GradientAverager: more updates than planned for this epoch")

@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from locodata.bc.training.network import GroqLoco
+from locodata.dataset.loader import Loader
 from locodata.format.layouts import Layout
 
 
@@ -31,7 +32,6 @@ def action_mse(
     The state runs through each whole episode (as when the policy is deployed), observations
     normalised with the training ``stats``.
     """
-    from locodata.dataset.loader import Loader
 
     loader = Loader(ds, layout=layout, batch_size=batch_size, mode="episodes",
                     normalize=True, stats=stats, shuffle=False)

@@ -37,6 +37,8 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from locodata.errors import LocoDataError
+
 
 @dataclass
 class GroqLocoConfig:
@@ -53,7 +55,6 @@ class GroqLocoConfig:
     pe_base: float = 10000.0
 
     def __post_init__(self) -> None:
-        from locodata.errors import LocoDataError
 
         for name in ("obs_dim", "action_dim", "emb_dim", "heads", "window", "gru_hidden",
                      "mlp_hidden", "mlp_layers"):

@@ -20,6 +20,7 @@ import torch
 from torch import Tensor
 from torch.nn import functional as F
 
+from locodata.bc.training.epoch import EpochResult, _accumulate
 from locodata.bc.training.network import GroqLoco, SingleQueryAttention
 
 
@@ -139,7 +140,6 @@ def reference_train_on_batch(
 ) -> Any:
     """:func:`locodata.bc.training.epoch.train_on_batch` with the step-by-step model: every row
     of the padded batch, every step, the masks doing the rest (the paper's procedure as written)."""
-    from locodata.bc.training.epoch import EpochResult, _accumulate
 
     runner = ReferenceRunner(model)
     res = EpochResult()

@@ -18,6 +18,7 @@ Example:
 from __future__ import annotations
 
 import copy
+import json
 import time
 import warnings
 from collections.abc import Callable
@@ -34,8 +35,10 @@ from locodata.bc.training.epoch import EpochBatch, sample_windows, train_on_batc
 from locodata.bc.training.holdout import action_mse, mean_action_mse
 from locodata.bc.training.loss import AdaptiveLoss
 from locodata.bc.training.network import ChunkState, GroqLoco, GroqLocoConfig
-from locodata.dataset.stats import CONSTANT_STD
+from locodata.dataset.opener import open_dataset
+from locodata.dataset.stats import CONSTANT_STD, compute_stats, layout_normalization
 from locodata.errors import LocoDataError, SelectionError
+from locodata.format.layouts import get_layout
 
 ProgressFn = Callable[[dict[str, Any]], None]
 
@@ -64,9 +67,6 @@ class Trainer:
     """One training run (see the module docstring); :func:`train` is the usual entry point."""
 
     def __init__(self, cfg: TrainConfig, *, resume: bool = False) -> None:
-        from locodata.dataset.opener import open_dataset
-        from locodata.dataset.stats import compute_stats, layout_normalization
-        from locodata.format.layouts import get_layout
 
         self.out = Path(cfg.out)
         self.resumed_from = 0
@@ -77,7 +77,7 @@ class Trainer:
                                 " continue it or choose another --out")
         self.cfg = cfg
         if cfg.world_size > 1:
-            import torch.distributed as dist
+            import torch.distributed as dist  # noqa: PLC0415 - torch (the bc extra)
 
             if not dist.is_available() or not dist.is_initialized():
                 raise LocoDataError(f"world_size={cfg.world_size} needs an initialised"
@@ -367,7 +367,6 @@ class Trainer:
 
 def _trim_metrics(path: Path, epoch: int) -> None:
     """Drop metric lines past the checkpoint's epoch (logged before a crash, redone now)."""
-    import json
 
     if not path.exists():
         return
@@ -378,7 +377,6 @@ def _trim_metrics(path: Path, epoch: int) -> None:
 
 
 def _json_line(m: dict[str, Any]) -> str:
-    import json
 
     return json.dumps(m) + "\n"
 

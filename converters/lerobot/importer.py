@@ -34,6 +34,7 @@ import numpy as np
 import pyarrow as pa
 from pydantic import ValidationError
 
+from locodata import robots as registry
 from locodata.converters.lerobot.source import LeRobotSource, open_lerobot, read_parquet
 from locodata.converters.lerobot.spec import (
     LOCODATA_EXPORT_FORMAT,
@@ -172,7 +173,6 @@ class LeRobotMapping:
         )
 
     def robot_spec(self) -> RobotSpec:
-        from locodata import robots as registry
 
         assert self.robot is not None
         path = self.base_dir / self.robot

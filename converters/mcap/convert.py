@@ -31,11 +31,27 @@ from locodata.converters.mcap.common import (
     require_mcap,
 )
 from locodata.converters.mcap.exporter import export_mcap
+from locodata.converters.mcap.importer import (
+    is_locodata_export,
+    open_episode_file,
+    read_episode,
+    read_metadata,
+)
+from locodata.converters.mcap.mapping import load_mapping
+from locodata.converters.mcap.rosbag import resample
 from locodata.converters.mcap.schemas import PROFILES
 from locodata.converters.staging import check_target, staged_output
+from locodata.dataset.commit import write_manifest
 from locodata.dataset.opener import open_dataset
 from locodata.dataset.reader import Dataset
+from locodata.dataset.writer import DatasetWriter
 from locodata.errors import LocoDataError
+from locodata.format.card import render_card
+from locodata.format.features import REQUIRED_FEATURES
+from locodata.format.files import CARD_NAME, MANIFEST_NAME, atomic_write_bytes
+from locodata.format.manifest import load_manifest
+from locodata.format.models import FeatureSpec, Manifest, Provenance, RobotSpec
+from locodata.version import __version__
 
 __all__ = ["PROFILES", "McapConversionError", "from_mcap", "to_mcap"]
 
@@ -104,14 +120,6 @@ def from_mcap(
 
 
 def _import_exports(files: list[Path], out: Path, overwrite: bool) -> None:
-    from locodata.converters.mcap.importer import (
-        is_locodata_export,
-        open_episode_file,
-        read_episode,
-        read_metadata,
-    )
-    from locodata.dataset.writer import DatasetWriter
-    from locodata.format.models import FeatureSpec, Provenance, RobotSpec
 
     episodes = []
     for path in files:
@@ -173,11 +181,6 @@ def _import_exports(files: list[Path], out: Path, overwrite: bool) -> None:
 
 def _restore_manifest_fields(root: Path, source: dict[str, Any]) -> None:
     """Put back what DatasetWriter sets itself: creation time, roles and setting."""
-    from locodata.dataset.commit import write_manifest
-    from locodata.format.card import render_card
-    from locodata.format.files import CARD_NAME, MANIFEST_NAME, atomic_write_bytes
-    from locodata.format.manifest import load_manifest
-    from locodata.format.models import Manifest
 
     manifest = load_manifest(root / MANIFEST_NAME)
     body = manifest.model_dump(mode="json")
@@ -192,12 +195,6 @@ def _restore_manifest_fields(root: Path, source: dict[str, Any]) -> None:
 def _import_recordings(
     files: list[Path], mapping: Any, fps: float, out: Path, overwrite: bool
 ) -> None:
-    from locodata.converters.mcap.mapping import load_mapping
-    from locodata.converters.mcap.rosbag import resample
-    from locodata.dataset.writer import DatasetWriter
-    from locodata.format.features import REQUIRED_FEATURES
-    from locodata.format.models import Provenance
-    from locodata.version import __version__
 
     tm = load_mapping(mapping)
     optional = [f for f in tm.features if f not in REQUIRED_FEATURES]

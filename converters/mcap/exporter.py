@@ -76,7 +76,7 @@ def write_episode(
     chunk_size: int = CHUNK_SIZE,
 ) -> None:
     """Write one episode file (``arrays`` holds every feature as ``[L, width]``)."""
-    from mcap.writer import CompressionType, Writer
+    from mcap.writer import CompressionType, Writer  # noqa: PLC0415 - mcap (the mcap extra)
 
     length = int(record["length"])
     if spec.num_joints != features["joint_pos"].width:

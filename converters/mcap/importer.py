@@ -29,6 +29,7 @@ from locodata.converters.mcap.common import (
 )
 from locodata.converters.mcap.plan import channel_plan
 from locodata.errors import LocoDataError
+from locodata.format.features import FRAME_COLUMNS, REQUIRED_FEATURES
 from locodata.format.models import FeatureSpec, Provenance, RobotSpec, Role
 
 
@@ -51,7 +52,6 @@ class _DatasetManifest(BaseModel):
     @field_validator("features")
     @classmethod
     def _format_features(cls, v: dict[str, FeatureSpec]) -> dict[str, FeatureSpec]:
-        from locodata.format.features import FRAME_COLUMNS, REQUIRED_FEATURES
 
         for name, want in REQUIRED_FEATURES.items():
             have = v.get(name)
@@ -117,7 +117,7 @@ class EpisodeFile:
 
 def read_metadata(path: Path) -> dict[str, dict[str, str]]:
     """All metadata records of an MCAP file by name (reads the summary; fails if truncated)."""
-    from mcap.reader import make_reader
+    from mcap.reader import make_reader  # noqa: PLC0415 - mcap (the mcap extra)
 
     with reading(path), open(path, "rb") as f:
         reader = make_reader(f, validate_crcs=True)
@@ -178,7 +178,7 @@ def open_episode_file(path: Path, metadata: dict[str, dict[str, str]]) -> Episod
 
 def read_episode(ep: EpisodeFile) -> dict[str, np.ndarray]:
     """Decode every feature of an exported episode file to ``[L, width]`` (``[L]``) arrays."""
-    from mcap.reader import make_reader
+    from mcap.reader import make_reader  # noqa: PLC0415 - mcap (the mcap extra)
 
     path = ep.path
     length = int(ep.record["length"])

@@ -25,11 +25,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from locodata import robots as registry
 from locodata.converters.mcap.common import McapConversionError, one_line
 from locodata.errors import LocoDataError
 from locodata.format.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
 from locodata.format.files import read_config_file
 from locodata.format.models import RobotSpec
+from locodata.format.terrain import TerrainSpec
 
 TRANSFORMS = ("quat_to_gravity", "accel_to_gravity", "joint_target")
 RESAMPLING = ("linear", "hold")
@@ -118,8 +120,6 @@ def _read(mapping: str | os.PathLike | dict[str, Any]) -> tuple[str, dict[str, A
 
 
 def _robot(where: str, value: Any) -> RobotSpec:
-    from locodata import robots as registry
-    from locodata.errors import LocoDataError
 
     if value is None:
         raise _fail(where, "'robot' is required (a robot id, a RobotSpec file or an inline spec)")
@@ -232,8 +232,6 @@ def load_mapping(mapping: str | os.PathLike | dict[str, Any]) -> TopicMapping:
         if not isinstance(value, dict) or set(value) - allowed:
             raise _fail(where, f"'{key}' may only hold {sorted(allowed)}")
     try:
-        from locodata.format.terrain import TerrainSpec
-
         TerrainSpec.parse(episode.get("terrain", "flat"))
     except LocoDataError as exc:
         raise _fail(where, f"episode.terrain: {exc}") from None

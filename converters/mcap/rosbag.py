@@ -179,8 +179,8 @@ def _apply_transform(fm: FieldMap, values: np.ndarray, mapping: TopicMapping) ->
 
 def _read_topics(path: Path, mapping: TopicMapping) -> tuple[dict[str, np.ndarray],
                                                                dict[str, _Extractor]]:
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
+    from mcap.reader import make_reader  # noqa: PLC0415 - mcap (the mcap extra)
+    from mcap_ros2.decoder import DecoderFactory  # noqa: PLC0415
 
     topics = mapping.topics
     extractors = {fm.feature: _Extractor(fm, mapping, path) for fms in topics.values()

@@ -20,6 +20,8 @@ runner and local worker pool in :mod:`locodata.collect.runner`, the run's counts
 
 from __future__ import annotations
 
+import fcntl
+import json
 import os
 import signal
 import threading
@@ -35,6 +37,8 @@ from locodata.collect.config import (
     make_config,
     plan_tasks,
 )
+from locodata.collect.ray_backend import RaySession, check_options
+from locodata.collect.resume import mismatch_hint, stored_as_today
 from locodata.collect.runner import (
     EpisodeResult,
     local_results,
@@ -42,6 +46,8 @@ from locodata.collect.runner import (
 from locodata.collect.summary import (
     CollectSummary,
 )
+from locodata.dataset.opener import open_dataset
+from locodata.dataset.writer import DatasetWriter
 from locodata.format.features import PRIVILEGED_FEATURE_NAMES
 from locodata.format.models import Provenance, RobotSpec
 from locodata.format.terrain import TerrainSpec
@@ -53,10 +59,7 @@ RECORDED_FEATURES = ["action_applied", *PRIVILEGED_FEATURE_NAMES]
 
 def _done_tasks(out: Path, config: CollectConfig) -> int:
     """How many tasks (a prefix of the run's order) an interrupted run already finished."""
-    import json
 
-    from locodata.collect.resume import mismatch_hint, stored_as_today
-    from locodata.dataset.opener import open_dataset
 
     ds = open_dataset(out)
     stored = (ds.manifest.extra or {}).get("collect")
@@ -141,14 +144,12 @@ def collect(
         LocoDataError: bad arguments (nothing written), or a resume that does not match.
         KeyboardInterrupt: after committing every finished episode (resume completes it).
     """
-    from locodata.dataset.writer import DatasetWriter
 
     if backend not in BACKENDS:
         raise CollectError(f"unknown backend '{backend}' (one of {', '.join(BACKENDS)})")
     if backend != "ray" and (address is not None or ray_options):
         raise CollectError("a Ray address or Ray options need backend 'ray' (--backend ray)")
     if backend == "ray":  # a missing extra or bad options: before anything is written
-        from locodata.collect.ray_backend import check_options
 
         check_options(address, **(ray_options or {}))
     config = make_config(robots, terrains, episodes=episodes, seconds=seconds, expert=expert,
@@ -217,7 +218,6 @@ RUN_LOCK_NAME = ".locodata-collect.lock"
 def _lock_run(root: Path) -> int:
     """Hold an exclusive lock on ``root`` for one run: a second collector on the same folder
     would plan the same episodes again and duplicate them. Returns the lock's descriptor."""
-    import fcntl
 
     root.mkdir(parents=True, exist_ok=True)
     fd = os.open(root / RUN_LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
@@ -231,7 +231,6 @@ def _lock_run(root: Path) -> int:
 
 
 def _ray_session(address: str | None, options: dict[str, Any] | None):
-    from locodata.collect.ray_backend import RaySession
 
     return RaySession(address, **(options or {}))
 

@@ -17,11 +17,13 @@ from typing import Any
 
 import numpy as np
 
+from locodata import robots as registry
 from locodata.errors import LocoDataError
 from locodata.experts.base import DEFAULT_DART_NOISE
+from locodata.experts.registry import make_expert
 from locodata.format.models import RobotSpec
 from locodata.format.terrain import TerrainSpec, parse_terrains
-from locodata.sim.robot_model import simulator_record
+from locodata.sim.robot_model import build_model, simulator_record
 from locodata.sim.terrains import check_feasible, make_terrain
 
 #: The DART noise std of an expert that declares none (``Expert.default_noise``).
@@ -203,9 +205,6 @@ def make_config(
     Raises:
         LocoDataError: one line naming what is wrong; nothing has been written.
     """
-    from locodata import robots as registry
-    from locodata.experts.registry import make_expert
-    from locodata.sim.robot_model import build_model
 
     if isinstance(robots, str):
         specs = registry.resolve(robots)

@@ -16,6 +16,10 @@ from __future__ import annotations
 
 from typing import Any
 
+from locodata.experts.base import ExpertError
+from locodata.experts.registry import resolve_expert_name
+from locodata.experts.trot.stairs_mode import STAIRS_COMMAND_RANGE
+
 #: Why a resume that differs in a field is refused, when the reason is a change of release.
 HINTS = {
     "experts": "the expert of some robot and terrain differs: `auto` on stairs now runs the"
@@ -81,8 +85,6 @@ def engine_text(simulator: dict[str, Any] | None) -> str:
 
 
 def _terrain_only_experts(stored: dict[str, Any], config: Any) -> dict[str, dict[str, str]]:
-    from locodata.experts.base import ExpertError
-    from locodata.experts.registry import resolve_expert_name
 
     expert = str(stored.get("expert", getattr(config, "expert", "auto")))
     out: dict[str, dict[str, str]] = {}
@@ -103,7 +105,6 @@ def _stairs_only_modes(experts: dict[str, dict[str, str]]) -> dict[str, dict[str
 
 
 def _stairs_mode_commands(stored: dict[str, Any]) -> dict[str, dict[str, list[float]]]:
-    from locodata.experts.trot.stairs_mode import STAIRS_COMMAND_RANGE
 
     lo, hi = STAIRS_COMMAND_RANGE
     asked = [float(v) for v in stored.get("command_vx", [1.0, 1.0])]

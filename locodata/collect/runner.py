@@ -16,7 +16,9 @@ import numpy as np
 from locodata.collect.config import CollectConfig, EpisodeTask
 from locodata.collect.workers import prepare_worker, worker_pool
 from locodata.experts.episode_control import EpisodeRecorder, run_expert_episode
+from locodata.experts.registry import make_expert
 from locodata.format.features import PRIVILEGED_FEATURE_NAMES
+from locodata.sim.env import LocoEnv
 from locodata.sim.kernels import FRAME_SLICES, FRAME_WIDTH
 
 OBS_FEATURES = ("joint_pos", "joint_vel", "projected_gravity", "base_ang_vel", "command")
@@ -81,8 +83,6 @@ class EpisodeRunner:
         self._cache: dict[tuple[int, str], tuple[Any, Any]] = {}
 
     def _env_expert(self, task: EpisodeTask):
-        from locodata.experts.registry import make_expert
-        from locodata.sim.env import LocoEnv
 
         key = (task.robot, task.terrain)
         if key not in self._cache:

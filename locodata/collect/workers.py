@@ -10,6 +10,7 @@ Example:
 from __future__ import annotations
 
 import contextlib
+import multiprocessing as mp
 import os
 import signal
 import threading
@@ -65,7 +66,6 @@ def worker_pool(items: Sequence[Any], *, workers: int, run: Callable[[Any], Any]
         runner = local() if local is not None else run
         yield (runner(item) for item in items)
         return
-    import multiprocessing as mp
 
     pool = mp.get_context(start_method).Pool(min(workers, len(items)), initializer=initializer,
                                              initargs=initargs)

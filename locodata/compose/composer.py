@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from locodata import robots as registry
 from locodata.compose.settings import (
     PAPER_LABELS,
     PAPER_STAIR_HEIGHTS,
@@ -38,14 +39,29 @@ from locodata.compose.settings import (
     parse_stair_heights,
     resolve_setting,
 )
+from locodata.dataset.commit import finalize, parquet_bytes, write_manifest
 from locodata.dataset.opener import open_dataset
 from locodata.dataset.reader import Dataset
 from locodata.dataset.shards import check_source_unchanged, resolve_source
+from locodata.dataset.writer import DatasetWriter
 from locodata.errors import FormatError, RobotError, SelectionError
-from locodata.format.files import MANIFEST_NAME, sha256_bytes
-from locodata.format.manifest import parse_manifest
+from locodata.format.card import render_card
+from locodata.format.files import (
+    CARD_NAME,
+    EPISODES_NAME,
+    MANIFEST_NAME,
+    atomic_write_bytes,
+    remove_stale_staging,
+    replace_dir,
+    sha256_bytes,
+    staging_prefix,
+)
+from locodata.format.manifest import load_manifest, parse_manifest
 from locodata.format.models import (
+    Counts,
     FeatureSpec,
+    FileInfo,
+    Manifest,
     Provenance,
     RobotSpec,
     ShardInfo,
@@ -53,6 +69,7 @@ from locodata.format.models import (
     SourceRef,
 )
 from locodata.format.tables import episode_rows_to_table
+from locodata.format.terrain import TerrainSpec
 from locodata.version import __version__
 
 
@@ -124,7 +141,6 @@ def _common_features(pools: list[_Pool]) -> dict[str, FeatureSpec]:
 
 def _robot_table(pools: list[_Pool], spec: SettingSpec) -> dict[str, RobotSpec]:
     """Registry robots first (pool specs win), then other pool robots; every one gets a role."""
-    from locodata import robots as registry
 
     found: dict[str, tuple[RobotSpec, str]] = {}
     for p in pools:
@@ -358,7 +374,6 @@ def compose(
         "setting": spec.name,
         "provenance": provenance,
     }
-    from locodata.format.files import remove_stale_staging, staging_prefix
 
     remove_stale_staging(out_path)  # left by a killed compose
     tmp = out_path.parent / f"{staging_prefix(out_path)}{uuid.uuid4().hex[:8]}.compose.tmp"
@@ -433,9 +448,6 @@ def _plan(chosen: list[dict[str, Any]], pools: list[_Pool]
 def _write_view(tmp: Path, rows: list[dict[str, Any]], shards: list[ShardInfo],
                 features: dict[str, FeatureSpec], robots: dict[str, RobotSpec],
                 meta: dict[str, Any]) -> None:
-    from locodata.dataset.commit import finalize, parquet_bytes, write_manifest
-    from locodata.format.files import EPISODES_NAME
-    from locodata.format.models import Counts, FileInfo, Manifest
 
     table = episode_rows_to_table(rows)
     data = parquet_bytes(table)
@@ -457,12 +469,6 @@ def _write_view(tmp: Path, rows: list[dict[str, Any]], shards: list[ShardInfo],
 def _write_materialized(tmp: Path, chosen: list[dict[str, Any]], rows: list[dict[str, Any]],
                         pools: list[_Pool], features: dict[str, FeatureSpec],
                         robots: dict[str, RobotSpec], meta: dict[str, Any]) -> None:
-    from locodata.dataset.commit import write_manifest
-    from locodata.dataset.writer import DatasetWriter
-    from locodata.format.card import render_card
-    from locodata.format.files import CARD_NAME, atomic_write_bytes
-    from locodata.format.manifest import load_manifest
-    from locodata.format.terrain import TerrainSpec
 
     names = list(features)
     with DatasetWriter(
@@ -492,7 +498,6 @@ def _write_materialized(tmp: Path, chosen: list[dict[str, Any]], rows: list[dict
 
 def _move_into_place(tmp: Path, out: Path, overwrite: bool) -> None:
 
-    from locodata.format.files import replace_dir
 
     if out.is_dir() and not out.is_symlink() and not any(out.iterdir()):
         out.rmdir()

@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from locodata.errors import require
+
 
 @dataclass
 class Batch:
@@ -37,7 +39,6 @@ class Batch:
 
     def to_torch(self, device: Any = None) -> dict[str, Any]:
         """The arrays as torch tensors (imports torch lazily; ``robot_ids`` stays a list)."""
-        from locodata.errors import require
 
         torch = require("torch", "bc")
         out: dict[str, Any] = {}

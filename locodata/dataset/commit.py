@@ -21,10 +21,14 @@ from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
+import fsspec
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from locodata.dataset.opener import open_dataset
+from locodata.dataset.stats import compute_stats
+from locodata.format.card import render_card
 from locodata.format.episodes import episodes_from_shards
 from locodata.format.features import FRAME_COLUMNS
 from locodata.format.files import (
@@ -37,6 +41,7 @@ from locodata.format.files import (
     atomic_write_json,
     sha256_bytes,
     sha256_file,
+    storage_error,
 )
 from locodata.format.manifest import load_manifest
 from locodata.format.models import (
@@ -61,8 +66,6 @@ def dataset_lock(root: Path) -> Iterator[None]:
         root.mkdir(parents=True, exist_ok=True)
         fd = os.open(root / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
     except OSError as exc:
-        from locodata.format.files import storage_error
-
         raise storage_error(root / LOCK_NAME, exc) from None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
@@ -182,7 +185,6 @@ def repair(root: Path) -> Manifest:
     from the shards' embedded episode records when it does not match the manifest. Call with
     the dataset lock held.
     """
-    import fsspec
 
     manifest = read_manifest(root)
     for tmp in list(root.glob(".*.tmp")) + list((root / DATA_DIR).glob(".*.tmp")):
@@ -308,9 +310,6 @@ def dataset_meta(manifest: Manifest) -> dict[str, Any]:
 
 def finalize(root: Path) -> Manifest:
     """Recompute stats.json and the dataset card, and record them in the manifest."""
-    from locodata.dataset.opener import open_dataset
-    from locodata.dataset.stats import compute_stats
-    from locodata.format.card import render_card
 
     ds = open_dataset(root)
     stats = compute_stats(ds)

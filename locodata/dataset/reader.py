@@ -43,6 +43,7 @@ from locodata.format.manifest import (
 )
 from locodata.format.models import FeatureSpec, Manifest, RobotSpec
 from locodata.format.tables import EPISODE_COLUMNS, arrow_to_numpy, arrow_type, primitive_numpy
+from locodata.format.terrain import TerrainSpec
 
 #: Whole shard tables kept in memory by ``Dataset.shard_table`` (least recently used dropped).
 SHARD_CACHE_SIZE = 2
@@ -189,7 +190,6 @@ class Dataset:
         if robot is not None:
             mask &= match("robot_id", robot)
         if terrain is not None:
-            from locodata.format.terrain import TerrainSpec
 
             names = [terrain] if isinstance(terrain, str) else list(terrain)
             mask &= match("terrain", [str(TerrainSpec.parse(t)) for t in names])

@@ -26,11 +26,15 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
+import fsspec
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from locodata.dataset.reader import Dataset
 from locodata.errors import FormatError, MissingExtraError
+from locodata.format.episodes import read_episodes_table
 from locodata.format.files import MANIFEST_NAME, atomic_write_bytes
+from locodata.format.manifest import parse_manifest
 from locodata.format.models import Manifest, ShardInfo
 
 CACHE_ENV = "LOCODATA_CACHE"
@@ -54,7 +58,6 @@ def remote_fs(uri: str, storage_options: Mapping[str, Any] | None = None) -> tup
         storage_options: keyword arguments for the filesystem, e.g. ``{"endpoint_url": …}``
             for S3-compatible stores (``AWS_ENDPOINT_URL`` in the environment works too).
     """
-    import fsspec
 
     scheme = scheme_of(uri)
     module = _PROTOCOL_MODULES.get(scheme)
@@ -214,7 +217,6 @@ class RemoteShardLocator:
 
 
 def _local_fs(path: str) -> tuple[Any, str]:
-    import fsspec
 
     return fsspec.filesystem("file"), str(Path(path).resolve())
 
@@ -253,11 +255,7 @@ def open_remote(
         FormatError: no manifest at the URL (or a publish has not finished), or the episodes
             table or stats do not match the manifest.
     """
-    import fsspec
 
-    from locodata.dataset.reader import Dataset
-    from locodata.format.episodes import read_episodes_table
-    from locodata.format.manifest import parse_manifest
 
     uri = uri.rstrip("/")
     fs, root = remote_fs(uri, storage_options)

@@ -16,6 +16,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from locodata import robots as registry
+from locodata.dataset.opener import open_dataset
+from locodata.dataset.writer import DatasetWriter
 from locodata.format.models import RobotSpec
 from locodata.format.terrain import TerrainSpec
 
@@ -90,9 +93,6 @@ def make_synthetic_dataset(
     commit_every: int = 16,
 ):
     """Write a synthetic multi-robot dataset and return it opened."""
-    from locodata import robots as registry
-    from locodata.dataset.opener import open_dataset
-    from locodata.dataset.writer import DatasetWriter
 
     specs = [r if isinstance(r, RobotSpec) else registry.get(r) for r in robots]
     rng = np.random.default_rng(seed)

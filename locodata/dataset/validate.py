@@ -17,7 +17,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from locodata.dataset.opener import open_dataset
 from locodata.dataset.shards import resolve_source
+from locodata.dataset.stats import compute_stats
 from locodata.errors import LocoDataError
 from locodata.format.episodes import load_episodes, read_episodes_table
 from locodata.format.features import FRAME_COLUMNS, REQUIRED_FEATURES
@@ -371,8 +373,6 @@ STATS_RTOL, STATS_ATOL = 1e-4, 1e-5
 
 def _rederive_stats(rep: _Report, root: str, path: str, stored: dict[str, Any]) -> None:
     """Recompute stats.json from the frames and report every entry that differs."""
-    from locodata.dataset.opener import open_dataset
-    from locodata.dataset.stats import compute_stats
 
     try:
         fresh = compute_stats(open_dataset(root))

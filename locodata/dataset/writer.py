@@ -38,6 +38,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from locodata import robots as registry
 from locodata.dataset.commit import (
     compact,
     dataset_lock,
@@ -116,7 +117,6 @@ class DatasetWriter:
         compact_on_close: bool = True,
         compute_stats: bool = True,
     ) -> None:
-        from locodata import robots as registry
 
         self.root = Path(path)
         self.mode = mode
@@ -206,7 +206,6 @@ class DatasetWriter:
     # ----------------------------------------------------------------------------- episodes
     def add_robot(self, spec: RobotSpec | str) -> RobotSpec:
         """Declare another robot before writing its episodes."""
-        from locodata import robots as registry
 
         spec = spec if isinstance(spec, RobotSpec) else registry.get(spec)
         if spec.id in self.robots and self.robots[spec.id] != spec:

@@ -23,6 +23,7 @@ Example:
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import platform
 import time
@@ -33,7 +34,10 @@ from typing import Any
 
 import numpy as np
 
+from locodata import robots as registry
 from locodata.collect.workers import worker_pool
+from locodata.compose.settings import PAPER_LABELS, paper_label
+from locodata.dataset.opener import open_dataset
 from locodata.errors import LocoDataError
 from locodata.eval.results import CellResult, EvalResults
 from locodata.eval.rollout import (
@@ -46,8 +50,11 @@ from locodata.eval.rollout import (
     worker_init,
     worker_run,
 )
+from locodata.experts.registry import make_expert
+from locodata.format.layouts import ROBOT_ENCODING, Layout
 from locodata.format.models import RobotSpec
 from locodata.format.terrain import TerrainSpec, parse_terrains
+from locodata.sim.terrains import check_feasible, make_terrain
 
 PAPER_TERRAINS = ("stairs:0.13,stairs:0.17,stairs:0.21,stairs:0.25,stairs:0.29,"
                   "slope:25,rough-slope:40,flat")
@@ -73,7 +80,6 @@ def default_seconds(terrain: str | TerrainSpec, robot: RobotSpec, vx: float) -> 
     Flat ground has no course: ``FLAT_SECONDS`` (10 s). Limits are clipped to
     [``MIN_SECONDS``, ``MAX_SECONDS``] (10 s, 120 s).
     """
-    from locodata.sim.terrains import make_terrain
 
     t = make_terrain(terrain if isinstance(terrain, str) else str(terrain))
     if t.goal_x is None:
@@ -93,7 +99,6 @@ def eval_seed(seed: int, robot_id: str, terrain: str, number: int) -> int:
 
 def check_run(run: str | os.PathLike) -> dict[str, Any]:
     """The run's config, after checking LocoEnv can feed its layout and take its actions."""
-    from locodata.format.layouts import ROBOT_ENCODING, Layout
 
     path = Path(run)
     cfg_path = path / "config.json"
@@ -102,7 +107,6 @@ def check_run(run: str | os.PathLike) -> dict[str, Any]:
     if not cfg_path.exists():
         hint = " (this is a dataset, not a run)" if (path / "locodata.json").exists() else ""
         raise EvalError(f"{path}: not a locodata training run (no config.json){hint}")
-    import json
 
     try:
         cfg = json.loads(cfg_path.read_text())
@@ -127,7 +131,6 @@ def check_run(run: str | os.PathLike) -> dict[str, Any]:
 
 
 def _open_dataset(uri: str | os.PathLike, what: str):
-    from locodata.dataset.opener import open_dataset
 
     try:
         return open_dataset(uri)
@@ -151,7 +154,6 @@ def roles_of(ds: Any) -> dict[str, str]:
 
 def _achieved_vx(ds: Any) -> np.ndarray:
     """Each episode's achieved forward speed: ``extra.mean_velocity`` (collect), else NaN."""
-    import json
 
     out = []
     for text in ds.episodes["extra"].to_pylist():
@@ -236,7 +238,7 @@ def _attention_terrains(terrains: list[str], choice: str | Sequence[str]) -> set
 def _check_backend(run: str | os.PathLike, backend: str, robot: RobotSpec) -> None:
     """Fail before any episode runs when the run cannot be stepped by ``backend`` (an unknown
     backend, a missing or stale export)."""
-    from locodata.bc.deploy.policy import Policy
+    from locodata.bc.deploy.policy import Policy  # noqa: PLC0415
 
     if backend == "torch":  # check_run has read the run; its weights load in the workers
         return
@@ -257,7 +259,7 @@ def machine_info() -> dict[str, Any]:
     info = {"cpu": cpu, "cores": os.cpu_count(), "os": platform.platform(),
             "python": platform.python_version()}
     with contextlib.suppress(ImportError):
-        import torch
+        import torch  # noqa: PLC0415 - torch (the bc extra)
 
         info["torch"] = torch.__version__
         info["gpu"] = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
@@ -350,10 +352,6 @@ def evaluate(
     Raises:
         LocoDataError: a bad run, robot, terrain, dataset or argument (nothing is run).
     """
-    from locodata import robots as registry
-    from locodata.compose.settings import PAPER_LABELS, paper_label
-    from locodata.experts.registry import make_expert
-    from locodata.sim.terrains import check_feasible, make_terrain
 
     started = time.perf_counter()
     if int(episodes) < 1:

@@ -20,6 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
+from locodata.eval.plots import _figure, _save, terrain_slug
+from locodata.eval.results import EvalResults
+from locodata.format.models import RobotSpec
+
 FRAMES_PER_STRIP = 6
 
 
@@ -50,10 +54,7 @@ def render_filmstrips(results_dir: str | os.PathLike, out: str | os.PathLike, *,
 
 
 def _render(results_dir: str, out: str, frames: int) -> list[str]:
-    from locodata.eval.plots import _figure, _save, terrain_slug
-    from locodata.eval.results import EvalResults
-    from locodata.format.models import RobotSpec
-    from locodata.sim.env import LocoEnv
+    from locodata.sim.env import LocoEnv  # noqa: PLC0415 - the sim extra (mujoco)
 
     res = EvalResults.load(results_dir)
     specs = {rid: RobotSpec.model_validate(d)

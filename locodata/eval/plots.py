@@ -33,7 +33,7 @@ GREEN, RED, GREY = "#2e7d32", "#c62828", "#9e9e9e"
 
 def _figure(width: float, height: float):
     require("matplotlib", "plots")
-    from matplotlib.figure import Figure
+    from matplotlib.figure import Figure  # noqa: PLC0415 - matplotlib (the plots extra)
 
     return Figure(figsize=(width, height), dpi=110, layout="constrained")
 
@@ -135,7 +135,7 @@ def plot_gait(results: EvalResults, terrain: str, path: str | os.PathLike, *,
 
 def ground_profile(terrain: str, x: np.ndarray) -> np.ndarray:
     """The ground height along y = 0 (needs the sim extra for the terrain geometry)."""
-    from locodata.sim.terrains import make_terrain
+    from locodata.sim.terrains import make_terrain  # noqa: PLC0415 - the sim extra (mujoco)
 
     return np.asarray(make_terrain(terrain).ground_height(x, np.zeros_like(x)), np.float64)
 

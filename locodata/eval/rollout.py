@@ -23,9 +23,14 @@ from typing import Any
 import numpy as np
 
 from locodata.collect.workers import prepare_worker
+from locodata.dataset.stats import normalize_observation
 from locodata.eval.results import EpisodeRecord, Trace
 from locodata.experts.episode_control import EpisodeRecorder, run_expert_episode
+from locodata.experts.registry import make_expert
+from locodata.format.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
 from locodata.format.models import RobotSpec
+from locodata.sim.env import LocoEnv
+from locodata.sim.terrains import RAMP_LENGTH, START_X
 
 EXPERT = "expert"
 
@@ -104,7 +109,6 @@ class _EpisodeState:
             k = int(round(float(np.min(priv["foot_ground_height"])) / self.step_height))
             self.best_steps = max(self.best_steps, min(k, self.num_steps))
         elif self.kind in ("slope", "rough-slope"):
-            from locodata.sim.terrains import RAMP_LENGTH, START_X
 
             feet_x = float(np.min(priv["foot_pos"].reshape(4, 3)[:, 0]))
             self.best_progress = max(self.best_progress,
@@ -177,7 +181,6 @@ class JobRunner:
 
     # ------------------------------------------------------------------------ resources
     def _take_env(self, robot: int, spec: EpisodeSpec, used: dict) -> Any:
-        from locodata.sim.env import LocoEnv
 
         key = (robot, spec.terrain, spec.seconds, spec.command)
         pool = self._envs.setdefault(key, [])
@@ -190,7 +193,7 @@ class JobRunner:
 
     def _attention_model(self):
         if self._model is None:
-            from locodata.bc.checkpoint import load_model
+            from locodata.bc.checkpoint import load_model  # noqa: PLC0415
 
             model, _, mean, std = load_model(self.config.policy)
             self._model = (model, mean.numpy(), std.numpy())
@@ -242,7 +245,6 @@ class JobRunner:
         return obs, info["privileged"]
 
     def _run_expert(self, robot: RobotSpec, states, obs_list, priv_list) -> None:
-        from locodata.experts.registry import make_expert
 
         experts = []
         for st in states:
@@ -258,8 +260,7 @@ class JobRunner:
             self._run_policy_jobs(robot, states, obs_list, priv_list)
 
     def _run_policy_jobs(self, robot: RobotSpec, states, obs_list, priv_list) -> None:
-        from locodata.bc.deploy.policy import ObservationBuilder, Policy
-        from locodata.format.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
+        from locodata.bc.deploy.policy import ObservationBuilder, Policy  # noqa: PLC0415
 
         n = len(states)
         policy = Policy.load(self.config.policy, num_envs=n, robot=robot, threads=1,
@@ -286,8 +287,7 @@ class JobRunner:
 
     def _mean_attention(self, vectors: np.ndarray) -> dict[str, np.ndarray]:
         """Mean weight per head and age over the steps that see a full window (or all)."""
-        from locodata.bc.deploy.attention import attention_weights
-        from locodata.dataset.stats import normalize_observation
+        from locodata.bc.deploy.attention import attention_weights  # noqa: PLC0415
 
         model, mean, std = self._attention_model()
         w = attention_weights(model, normalize_observation(vectors, mean, std))
@@ -308,7 +308,7 @@ _WORKER: JobRunner | None = None
 def _torch_threads_kept() -> Iterator[None]:
     """Restore torch's thread count on exit (the policy runs single-threaded)."""
     try:
-        import torch
+        import torch  # noqa: PLC0415 - torch (the bc extra)
     except ImportError:
         yield
         return
@@ -324,7 +324,7 @@ def worker_init(config: RolloutConfig, parent: int) -> None:
     global _WORKER
     prepare_worker(parent)
     try:
-        import torch
+        import torch  # noqa: PLC0415 - torch (the bc extra)
 
         torch.set_num_threads(1)
     except ImportError:

@@ -19,6 +19,7 @@ import importlib.util
 from collections.abc import Callable
 
 from locodata.experts.base import Expert, ExpertError
+from locodata.experts.policy_file import PolicyFileExpert
 from locodata.experts.trot.stairs_mode import trot_climbs
 from locodata.format.models import RobotSpec
 from locodata.format.terrain import TerrainSpec
@@ -104,7 +105,6 @@ def make_expert(name: str, robot: RobotSpec, terrain: Terrain | TerrainSpec | st
     """
     t = make_terrain(terrain)
     if name.startswith(POLICY_PREFIXES):
-        from locodata.experts.policy_file import PolicyFileExpert
 
         kind, _, path = name.partition(":")
         return PolicyFileExpert(path, robot, t, kind=None if kind == "policy" else kind,

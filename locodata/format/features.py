@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from locodata.errors import WriterError
 from locodata.format.models import FeatureSpec, default_joint_names
 
 INDEX_COLUMNS = ("episode_index", "frame_index", "timestamp")
@@ -72,7 +73,6 @@ def feature_table(
     else:
         for name in extra or []:
             if name not in OPTIONAL_FEATURES:
-                from locodata.errors import WriterError
 
                 raise WriterError(
                     f"unknown optional feature '{name}' (known: {', '.join(OPTIONAL_FEATURES)});"

@@ -12,6 +12,8 @@ import tempfile
 from pathlib import Path, PurePosixPath
 from typing import Any, Literal
 
+import fsspec
+
 from locodata.errors import FormatError, LocoDataError, StorageError
 
 MANIFEST_NAME = "locodata.json"
@@ -106,7 +108,7 @@ def load_yaml(text: str) -> Any:
     Raises:
         ValueError: the document expands too far (yaml errors pass through as they are).
     """
-    import yaml
+    import yaml  # noqa: PLC0415 - pyyaml, only for YAML files
 
     data = yaml.safe_load(text)
     sizes: dict[int, int] = {}
@@ -226,7 +228,7 @@ def _exchange(a: Path, b: Path) -> bool:
     if not sys.platform.startswith("linux"):
         return False
     try:
-        import ctypes
+        import ctypes  # noqa: PLC0415 - Linux only (renameat2)
 
         libc = ctypes.CDLL(None, use_errno=True)
         renameat2 = libc.renameat2
@@ -267,10 +269,8 @@ def split_uri(uri: str | os.PathLike) -> tuple[Any, str]:
     """Return ``(fs, root)`` for a local path or any fsspec URL."""
     text = os.fspath(uri)
     if "://" not in text:
-        import fsspec
 
         return fsspec.filesystem("file"), str(Path(text).resolve())
-    import fsspec
 
     fs, root = fsspec.core.url_to_fs(text)
     return fs, root.rstrip("/")

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from locodata.errors import SelectionError
+from locodata.format.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
 from locodata.format.models import ROBOT_ENCODING_NAMES, FeatureSpec, RobotSpec
 
 ROBOT_ENCODING = "robot_encoding"
@@ -94,7 +95,6 @@ class Layout:
 
     @property
     def dim(self) -> int:
-        from locodata.format.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
 
         return sum(self.widths({**REQUIRED_FEATURES, **OPTIONAL_FEATURES}))
 

@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import json
 import os
+import typing
 from pathlib import Path
 from typing import Any
 
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from locodata.errors import FormatError, VersionError
 from locodata.format.files import check_relative
@@ -80,9 +81,7 @@ def newer_minor(version: Any) -> bool:
 def unknown_fields(obj: Any, model: type, *, prune: bool = False, path: str = "") -> list[str]:
     """Dotted paths of keys in ``obj`` that ``model`` (a pydantic model) does not define,
     following nested models, lists and dicts of models; ``prune`` deletes them in place."""
-    import typing
 
-    from pydantic import BaseModel
 
     def models_in(annotation: Any) -> list[tuple[str, type]]:
         origin, args = typing.get_origin(annotation), typing.get_args(annotation)

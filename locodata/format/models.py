@@ -12,6 +12,9 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from locodata.errors import RobotError
+from locodata.format.files import load_yaml
+
 FORMAT_NAME = "locodata"
 FORMAT_VERSION = "1.0"
 
@@ -160,14 +163,11 @@ class RobotSpec(_Model):
     @classmethod
     def from_file(cls, path: str | Path) -> RobotSpec:
         """Load a RobotSpec from a JSON or YAML file."""
-        from locodata.errors import RobotError
 
         p = Path(path)
         try:
             text = p.read_text()
             if p.suffix in (".yaml", ".yml"):
-                from locodata.format.files import load_yaml
-
                 data = load_yaml(text)
             else:
                 data = json.loads(text)

@@ -14,15 +14,20 @@ Example:
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from locodata.compose.composer import compose
 from locodata.compose.settings import SettingSpec, resolve_setting
-from locodata.errors import LocoDataError, SelectionError
+from locodata.dataset.opener import open_dataset
+from locodata.errors import LocoDataError, MissingExtraError, SelectionError
+from locodata.eval.results import RESULTS_JSON, EvalResults
 from locodata.format.files import sha256_file
+from locodata.format.layouts import get_layout
 from locodata.paper.report import command_text, noise_text
 from locodata.paper.stage_keys import check_stage, data_fingerprint, stage_key, write_stage
 from locodata.sim.robot_model import simulator_record
@@ -159,8 +164,8 @@ def needed_cells(settings: list[SettingLike]) -> dict[str, list[str]]:
 def collect_pools(root: Path, cells: dict[str, list[str]], scale: Scale, *, workers: int,
                   seed: int, reporter: Reporter) -> list[Path]:
     """Collect (or complete) the flat pool and the stair pool under ``root``."""
-    from locodata.collect.collection import collect
-    from locodata.collect.config import ResumeMismatchError
+    from locodata.collect.collection import collect  # noqa: PLC0415 - the sim extra (mujoco)
+    from locodata.collect.config import ResumeMismatchError  # noqa: PLC0415
 
     pools = []
     stair_noise = scale.stair_noise
@@ -199,9 +204,7 @@ def collect_pools(root: Path, cells: dict[str, list[str]], scale: Scale, *, work
 # ---------------------------------------------------------------------------- compose
 def _stair_heights_by_robot(pools: list[Path], robots: list[str]) -> dict[str, set[float]]:
     """The stair heights at which each of ``robots`` has a successful episode in the pools."""
-    import json
 
-    from locodata.dataset.opener import open_dataset
 
     have: dict[str, set[float]] = {r: set() for r in robots}
     for p in pools:
@@ -220,7 +223,6 @@ def compose_setting(setting: SettingLike, pools: list[Path], root: Path, scale: 
 
     Returns the composed folder and a note (empty, or what had to change).
     """
-    from locodata.compose.composer import compose
 
     spec = resolve_setting(setting)
     out = root / f"setting-{spec.name}"
@@ -256,7 +258,6 @@ def training_layout(scale: Scale, ds: Any) -> tuple[str, str]:
     A dataset recorded without ``action_applied`` (no DART noise, or not from ``collect``)
     trains on ``groq57``: its applied actions are its labels.
     """
-    from locodata.format.layouts import get_layout
 
     missing = [f for f in get_layout(scale.layout).features if f not in ds.features]
     if missing == ["action_applied"]:
@@ -283,9 +284,8 @@ def stage_config(cfg: Any) -> dict[str, Any]:
 def train_setting(setting: str, data: Path, root: Path, scale: Scale, *, seed: int,
                   reporter: Reporter, threads: int | None = None) -> Path:
     """Train (or resume, or reuse) the policy of one setting."""
-    from locodata.bc.training.config import TrainConfig
-    from locodata.bc.training.trainer import train
-    from locodata.dataset.opener import open_dataset
+    from locodata.bc.training.config import TrainConfig  # noqa: PLC0415
+    from locodata.bc.training.trainer import train  # noqa: PLC0415
 
     run = root / f"run-{setting}"
     # the loader draws with replacement when B exceeds the episodes: cap B at the data size
@@ -320,8 +320,7 @@ def train_setting(setting: str, data: Path, root: Path, scale: Scale, *, seed: i
 def eval_setting(setting: str, run: Path, data: Path, root: Path, scale: Scale, *,
                  workers: int, seed: int, reporter: Reporter, plots: bool = True):
     """Evaluate one setting's policy (reusing a finished evaluation) and write its plots."""
-    from locodata.eval.evaluate import evaluate
-    from locodata.eval.results import RESULTS_JSON, EvalResults
+    from locodata.eval.evaluate import evaluate  # noqa: PLC0415 - the sim extra (mujoco)
 
     out = root / f"eval-{setting}"
     inputs = {"stage": "eval", "weights": sha256_file(run / "model.safetensors"),
@@ -344,10 +343,9 @@ def eval_setting(setting: str, run: Path, data: Path, root: Path, scale: Scale, 
                    progress=reporter.eval_progress)
     res.save(out)
     if plots:
-        from locodata.errors import MissingExtraError
 
         try:
-            from locodata.eval.plots import write_plots
+            from locodata.eval.plots import write_plots  # noqa: PLC0415
 
             write_plots(res, out / "plots")
         except MissingExtraError as exc:
@@ -434,7 +432,6 @@ class _Timings:
     """
 
     def __init__(self, path: Path) -> None:
-        import json
 
         self.path = path
         self.seconds: dict[str, float] = {}
@@ -449,7 +446,6 @@ class _Timings:
 
     @contextlib.contextmanager
     def measure(self, key: str):
-        import json
 
         t = time.perf_counter()
         try:

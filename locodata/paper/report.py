@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from locodata.dataset.opener import open_dataset
 from locodata.eval.results import CHECK, CROSS
 from locodata.paper.published import STAIR_HEIGHTS, STAIR_TABLE
 
@@ -66,7 +67,6 @@ def _fmt_s(seconds: float) -> str:
 def comparison_markdown(outcomes: list[Any], shared: Any, scale: Any,
                         machine: dict[str, Any], *, command: str = "") -> str:
     """The whole report: per-setting tables (ours / paper), agreement, cost and machine."""
-    from locodata.dataset.opener import open_dataset
 
     total = shared.collect + sum(o.times.total for o in outcomes)
     lines = [
@@ -80,7 +80,7 @@ def comparison_markdown(outcomes: list[Any], shared: Any, scale: Any,
     ]
     if command:
         lines.append(f"Command: `{command}`")
-    from locodata.experts.crawl.expert import StairsExpert
+    from locodata.experts.crawl.expert import StairsExpert  # noqa: PLC0415 - the sim extra (mujoco)
 
     crawl_vx = StairsExpert.command_range[0]
     lines += [

@@ -18,6 +18,7 @@ from typing import Any
 
 from locodata.errors import require
 from locodata.format.files import CARD_NAME, DATA_DIR, MANIFEST_NAME
+from locodata.format.manifest import load_manifest
 from locodata.publish.target import (
     LARGE_FOLDER_BYTES,
     LARGE_FOLDER_FILES,
@@ -125,7 +126,7 @@ def plan_hub_operations(
 def list_remote(api: Any, target: HubTarget) -> dict[str, RemoteEntry]:
     """Files in the repository under ``target.path_in_repo`` (empty for a new repo/revision)."""
     hf = require("huggingface_hub", "hub")
-    from huggingface_hub.hf_api import RepoFile
+    from huggingface_hub.hf_api import RepoFile  # noqa: PLC0415 - huggingface_hub (the hub extra)
 
     try:
         tree = api.list_repo_tree(target.repo_id, path_in_repo=target.path_in_repo or None,
@@ -212,7 +213,6 @@ def _upload_data_large(api: Any, target: HubTarget, root: Path, paths: list[str]
 
 
 def _default_message(root: Path) -> str:
-    from locodata.format.manifest import load_manifest
 
     m = load_manifest(root / MANIFEST_NAME)
     return (f"Publish {m.name}: {m.counts.episodes} episodes, {m.counts.frames} frames"

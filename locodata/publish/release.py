@@ -36,15 +36,26 @@ from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
+import pyarrow.parquet as pq
+
+from locodata.dataset.commit import write_manifest
+from locodata.dataset.opener import open_dataset
+from locodata.dataset.reader import Dataset
+from locodata.dataset.remote import fetch_verified, locator_of, prefetch
+from locodata.dataset.validate import validate
+from locodata.dataset.writer import DatasetWriter
+from locodata.format.card import render_card
 from locodata.format.files import (
     CARD_NAME,
     MANIFEST_NAME,
+    atomic_write_bytes,
     is_local,
     local_path,
     sha256_bytes,
     sha256_file,
 )
-from locodata.format.models import Manifest
+from locodata.format.manifest import load_manifest
+from locodata.format.models import Manifest, Provenance, SourceRef
 from locodata.publish.target import (
     PublishError,
     PublishFile,
@@ -103,9 +114,6 @@ def prepared_source(ds: Any) -> Iterator[tuple[Path, Manifest, bool, list[str]]]
     A whole local dataset is used in place; a view, a selection or a remote dataset is written
     into a temporary self-contained dataset (removed afterwards). Either is validated first.
     """
-    from locodata.dataset.opener import open_dataset
-    from locodata.dataset.reader import Dataset
-    from locodata.format.manifest import load_manifest
 
     if not isinstance(ds, Dataset):
         text = os.fspath(ds)
@@ -138,7 +146,6 @@ def prepared_source(ds: Any) -> Iterator[tuple[Path, Manifest, bool, list[str]]]
 
 def check_publishable(root: Path, label: str) -> list[str]:
     """Validate ``root``; raise :class:`PublishError` listing the errors, return the warnings."""
-    from locodata.dataset.validate import validate
 
     problems = validate(root)
     errors = [str(p) for p in problems if p.severity == "error"]
@@ -154,12 +161,6 @@ def materialize(ds: Any, out: Path) -> Manifest:
     self-contained dataset at ``out``; episodes keep their order, get indices 0..N-1, and the
     robot table, roles, setting and metadata carry over. Provenance names ``ds`` as the source.
     """
-    from locodata.dataset.commit import write_manifest
-    from locodata.dataset.writer import DatasetWriter
-    from locodata.format.card import render_card
-    from locodata.format.files import atomic_write_bytes
-    from locodata.format.manifest import load_manifest
-    from locodata.format.models import Provenance, SourceRef
 
     m = ds.manifest
     source_sha = sha256_bytes(ds.fs.cat_file(f"{ds.root}/{MANIFEST_NAME}"))
@@ -192,7 +193,6 @@ def materialize(ds: Any, out: Path) -> Manifest:
     if m.roles or m.setting:
         manifest = manifest.model_copy(update={"roles": m.roles, "setting": m.setting})
         write_manifest(out, manifest)
-        import pyarrow.parquet as pq
 
         episodes = pq.read_table(out / manifest.episodes_file.path)
         atomic_write_bytes(out / CARD_NAME, render_card(manifest, episodes).encode())
@@ -201,9 +201,6 @@ def materialize(ds: Any, out: Path) -> Manifest:
 
 def mirror_remote(ds: Any, out: Path) -> Manifest:
     """Copy a whole remote dataset byte for byte into ``out`` (every file sha256-verified)."""
-    from locodata.dataset.remote import fetch_verified, locator_of, prefetch
-    from locodata.format.files import atomic_write_bytes
-    from locodata.format.manifest import load_manifest
 
     loc = locator_of(ds)
     if loc is None:
@@ -229,9 +226,7 @@ def publish_files(root: Path, manifest: Manifest) -> list[PublishFile]:
 
     The card is rendered from the manifest now (not copied), so its front matter is current.
     """
-    import pyarrow.parquet as pq
 
-    from locodata.format.card import render_card
 
     files = [PublishFile(s.path, s.sha256, s.bytes, local=root / s.path) for s in manifest.shards]
     ep = manifest.episodes_file

@@ -29,7 +29,7 @@ ENV_ID = "locodata/LocoEnv-v0"
 
 
 def _register_gym() -> None:
-    import gymnasium
+    import gymnasium  # noqa: PLC0415 - gymnasium (the sim extra)
 
     if ENV_ID not in gymnasium.registry:
         gymnasium.register(id=ENV_ID, entry_point="locodata.sim.env:LocoEnv")

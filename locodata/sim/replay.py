@@ -19,7 +19,11 @@ from typing import Any
 
 import numpy as np
 
+from locodata.dataset.opener import open_dataset
 from locodata.dataset.validate import Problem
+from locodata.errors import LocoDataError
+from locodata.sim.env import LocoEnv
+from locodata.sim.robot_model import simulator_record
 
 OBS_KEYS = ("joint_pos", "joint_vel", "projected_gravity", "base_ang_vel", "command")
 DEFAULT_ATOL = 1e-5
@@ -33,8 +37,6 @@ def check_replay(uri: str | os.PathLike, *, episodes: int, seed: int = 0,
     frame and feature that differ), or whose perturbation cannot be re-drawn from its seed, and
     a warning when the dataset has no replayable episodes.
     """
-    from locodata.dataset.opener import open_dataset
-    from locodata.errors import LocoDataError
 
     ds = open_dataset(uri)
     rows = [r for r in ds.episode_rows() if r["seed"] is not None and r["perturbation"]]
@@ -63,7 +65,6 @@ def engine_warnings(manifest: Any) -> list[Problem]:
     A replay under another engine release may diverge although the data is sound (contact
     solvers change between releases), so a divergence then says little about the data.
     """
-    from locodata.sim.robot_model import simulator_record
 
     here = simulator_record()
     recorded = manifest.provenance.simulator if manifest.provenance else None
@@ -82,7 +83,6 @@ def engine_warnings(manifest: Any) -> list[Problem]:
 
 def _replay_one(ds: Any, rec: dict[str, Any], collect: dict[str, Any], atol: float) -> str:
     """'' when the episode replays; else what differs."""
-    from locodata.sim.env import LocoEnv
 
     pert = rec["perturbation"]
     length = int(rec["length"])

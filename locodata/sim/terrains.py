@@ -24,9 +24,11 @@ from typing import Any
 
 import numpy as np
 
-from locodata.errors import TerrainError
+from locodata.errors import TerrainError, require
 from locodata.format.models import RobotSpec
 from locodata.format.terrain import TerrainSpec
+from locodata.sim import kernels as K
+from locodata.sim.kernels import ground_height_at, ground_height_many
 
 START_X = 1.0
 WIDTH = 3.0
@@ -39,7 +41,6 @@ GROUND_FRICTION = 1.0
 
 
 def _mj():
-    from locodata.errors import require
 
     return require("mujoco", "sim")
 
@@ -71,30 +72,28 @@ class Terrain:
     def kernel_args(self) -> tuple[int, np.ndarray, np.ndarray]:
         """``(code, params, heights)`` for the compiled kernels of :mod:`locodata.sim.kernels`."""
         if "kernel" not in self._hfield:
-            from locodata.sim import kernels as k
 
-            p = np.zeros(k.TERRAIN_PARAMS)
-            p[k.T_START], p[k.T_WIDTH], p[k.T_LANDING] = START_X, WIDTH, LANDING
-            p[k.T_RAMP] = RAMP_LENGTH
+            p = np.zeros(K.TERRAIN_PARAMS)
+            p[K.T_START], p[K.T_WIDTH], p[K.T_LANDING] = START_X, WIDTH, LANDING
+            p[K.T_RAMP] = RAMP_LENGTH
             params = self.spec.params
             if self.kind == "stairs":
-                p[k.T_STEPS] = int(params["num_steps"])
-                p[k.T_TREAD] = float(params["tread"])
-                p[k.T_STEP_H] = float(params["step_height"])
+                p[K.T_STEPS] = int(params["num_steps"])
+                p[K.T_TREAD] = float(params["tread"])
+                p[K.T_STEP_H] = float(params["step_height"])
             if self.kind in ("slope", "rough-slope"):
-                p[k.T_TAN] = math.tan(math.radians(float(params["degrees"])))
+                p[K.T_TAN] = math.tan(math.radians(float(params["degrees"])))
             heights = np.zeros((2, 2))
             if self.kind == "rough-slope":
                 hf = self._hfield
-                p[k.T_HF_X0], p[k.T_HF_Y0], p[k.T_HF_CELL] = hf["x0"], hf["y0"], hf["cell"]
-                p[k.T_HF_NCOL], p[k.T_HF_NROW] = hf["ncol"], hf["nrow"]
+                p[K.T_HF_X0], p[K.T_HF_Y0], p[K.T_HF_CELL] = hf["x0"], hf["y0"], hf["cell"]
+                p[K.T_HF_NCOL], p[K.T_HF_NROW] = hf["ncol"], hf["nrow"]
                 heights = np.ascontiguousarray(hf["heights"], dtype=np.float64)
-            self._hfield["kernel"] = (k.TERRAIN_CODES[self.kind], p, heights)
+            self._hfield["kernel"] = (K.TERRAIN_CODES[self.kind], p, heights)
         return self._hfield["kernel"]
 
     def ground_height(self, x, y):
         """True ground height (m) at world (x, y); numpy arrays or floats broadcast."""
-        from locodata.sim.kernels import ground_height_at, ground_height_many
 
         if np.ndim(x) == 0 and np.ndim(y) == 0:  # one point: no arrays (planners call this a lot)
             return np.float64(ground_height_at(*self.kernel_args(), float(x), float(y)))

@@ -108,12 +108,12 @@ def test_output_rules(pool, tmp_path):
 
 
 def test_a_failure_while_writing_leaves_nothing(pool, tmp_path, monkeypatch):
-    import locodata.dataset.commit
+    from locodata.compose import composer
 
     def boom(root):
         raise OSError("disk full")
 
-    monkeypatch.setattr(locodata.dataset.commit, "finalize", boom)
+    monkeypatch.setattr(composer, "finalize", boom)
     with pytest.raises(OSError, match="disk full"):
         locodata.compose(2, pool.uri, tmp_path / "out")
     assert list(tmp_path.iterdir()) == []

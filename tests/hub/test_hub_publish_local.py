@@ -50,7 +50,7 @@ def test_second_publish_uploads_nothing(pool, tmp_path):
 
 
 def test_interrupted_publish_resumes(pool, tmp_path, monkeypatch):
-    pub = importlib.import_module("locodata.publish.release")
+    pub = importlib.import_module("locodata.publish.bucket")
 
     out = tmp_path / "published"
     real_upload = pub._upload

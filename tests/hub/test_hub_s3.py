@@ -105,7 +105,7 @@ def test_corrupted_or_missing_remote_shard_is_named(pool, s3, tmp_path):
 
 def test_interrupted_s3_publish_resumes_and_is_invisible(pool, s3, tmp_path, monkeypatch):
     options, bucket, log, fs = s3
-    pub = importlib.import_module("locodata.publish.release")
+    pub = importlib.import_module("locodata.publish.bucket")
     real_upload = pub._upload
     done = []
 

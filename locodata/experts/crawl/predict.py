@@ -31,6 +31,7 @@ import numpy as np
 
 from locodata.experts.crawl.plan import StepPlan
 from locodata.format.models import RobotSpec
+from locodata.sim.env import LocoEnv
 from locodata.sim.kernels import njit
 from locodata.sim.terrains import Terrain
 
@@ -95,9 +96,8 @@ class RolloutPredictor:
     """
 
     def __init__(self, robot: RobotSpec, terrain: Terrain, params: Any) -> None:
-        import mujoco
+        import mujoco  # noqa: PLC0415 - mujoco (the sim extra)
 
-        from locodata.sim.env import LocoEnv
 
         self._mj = mujoco
         self.params = params
