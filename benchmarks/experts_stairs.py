@@ -9,7 +9,8 @@ Success = all four feet on the top landing (all 8 steps climbed, or the slope's 
 with no fall within ``--seconds``. Every finished episode is appended to a JSONL file, so a
 long run can be stopped and continued with the same command (``--resume`` is the default;
 ``--fresh`` starts over; a record is reused only under the same configuration key, which
-hashes the expert's parameters and the code of ``locodata/sim``, the robots and terrains).
+hashes the expert's parameters, the code of ``locodata/sim`` and ``locodata/experts``, the
+robots and terrains, and the physics engine release).
 The baseline measured in the same run is the flat-ground trot (``trot`` with its stairs mode
 off) on the same cells, stairs and slopes (fewer seeds, ``--baseline-seeds``), and raw
 ``mj_step`` on the same model for the cost. The final line is a JSON object.
@@ -118,11 +119,13 @@ def physics_cost(robot: str, terrain: str, steps: int = 400) -> float:
 
 
 def _code_hash() -> str:
-    """A hash of the code an episode runs (``locodata/sim``, robots, terrain specs): a change
-    of behaviour that no parameter names still makes a new configuration."""
+    """A hash of the code an episode runs (``locodata/sim``, ``locodata/experts``, robots,
+    terrain specs): a change of behaviour that no parameter names still makes a new
+    configuration."""
     root = Path(__file__).resolve().parent.parent / "locodata"
-    files = sorted([*root.joinpath("sim").rglob("*.py"), root / "robots.py", root / "terrain.py",
-                    root / "models.py"])
+    files = sorted([*root.joinpath("sim").rglob("*.py"), *root.joinpath("experts").rglob("*.py"),
+                    root / "robots.py", root / "format" / "terrain.py",
+                    root / "format" / "models.py"])
     digest = hashlib.sha1()
     for path in files:
         digest.update(str(path.relative_to(root)).encode())
@@ -132,6 +135,8 @@ def _code_hash() -> str:
 
 def _config_key(expert: str, params: dict[str, Any], seconds: float, noise: float,
                 command: float = 0.2) -> str:
+    from locodata.sim.robot_model import simulator_record
+
     config = {"expert": expert, "params": params, "seconds": seconds, "noise": noise}
     if expert in ("stairs", "trot", "auto"):
         # the experts' full parameter sets, so a changed default is a new configuration
@@ -152,6 +157,7 @@ def _config_key(expert: str, params: dict[str, Any], seconds: float, noise: floa
     if command != 0.2:
         config["command"] = command
     config["code"] = _code_hash()
+    config["engine"] = simulator_record().model_dump(mode="json")  # physics differs by release
     blob = json.dumps(config, sort_keys=True)
     return hashlib.sha1(blob.encode()).hexdigest()[:10]
 
