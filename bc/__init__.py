@@ -37,7 +37,7 @@ _EXPORTS: dict[str, tuple[str, bool]] = {
     "Policy": ("locodata.bc.deploy.policy", False),
     "PolicyStep": ("locodata.bc.deploy.step", True),
     "ReferenceRunner": ("locodata.bc.training.reference", True),
-    "TrainConfig": ("locodata.bc.training.trainer", True),
+    "TrainConfig": ("locodata.bc.training.config", True),
     "TrainReport": ("locodata.bc.training.trainer", True),
     "Trainer": ("locodata.bc.training.trainer", True),
     "export_native": ("locodata.bc.deploy.native", False),

@@ -49,6 +49,7 @@ from locodata.collect.summary import (
 from locodata.dataset.opener import open_dataset
 from locodata.dataset.writer import DatasetWriter
 from locodata.format.features import PRIVILEGED_FEATURE_NAMES
+from locodata.format.files import MANIFEST_NAME
 from locodata.format.models import Provenance, RobotSpec
 from locodata.format.terrain import TerrainSpec
 from locodata.sim.robot_model import simulator_record
@@ -158,10 +159,10 @@ def collect(
     root = Path(out)
     if root.exists() and not root.is_dir():
         raise CollectError(f"{root}: exists and is not a directory")
-    if (root / "locodata.json").exists() and not resume:
+    if (root / MANIFEST_NAME).exists() and not resume:
         raise CollectError(f"{root}: holds a dataset already (use --resume or another --out)")
     run_lock = _lock_run(root)  # released when this process ends or the run returns
-    has_dataset = (root / "locodata.json").exists()
+    has_dataset = (root / MANIFEST_NAME).exists()
     if has_dataset and not resume:
         os.close(run_lock)
         raise CollectError(f"{root}: holds a dataset already (use --resume or another --out)")

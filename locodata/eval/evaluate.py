@@ -51,6 +51,7 @@ from locodata.eval.rollout import (
     worker_run,
 )
 from locodata.experts.registry import make_expert
+from locodata.format.files import MANIFEST_NAME
 from locodata.format.layouts import ROBOT_ENCODING, Layout
 from locodata.format.models import RobotSpec
 from locodata.format.terrain import TerrainSpec, parse_terrains
@@ -105,7 +106,7 @@ def check_run(run: str | os.PathLike) -> dict[str, Any]:
     if not path.is_dir():
         raise EvalError(f"{path}: no such training run folder")
     if not cfg_path.exists():
-        hint = " (this is a dataset, not a run)" if (path / "locodata.json").exists() else ""
+        hint = " (this is a dataset, not a run)" if (path / MANIFEST_NAME).exists() else ""
         raise EvalError(f"{path}: not a locodata training run (no config.json){hint}")
 
     try:

@@ -26,7 +26,7 @@ from locodata.compose.settings import SettingSpec, resolve_setting
 from locodata.dataset.opener import open_dataset
 from locodata.errors import LocoDataError, MissingExtraError, SelectionError
 from locodata.eval.results import RESULTS_JSON, EvalResults
-from locodata.format.files import sha256_file
+from locodata.format.files import MANIFEST_NAME, sha256_file
 from locodata.format.layouts import get_layout
 from locodata.paper.report import command_text, noise_text
 from locodata.paper.stage_keys import check_stage, data_fingerprint, stage_key, write_stage
@@ -53,9 +53,8 @@ class Scale:
     warmup: int
     window: int = 100
     model: dict[str, Any] = field(default_factory=dict)
-    # the previous actions in the observation come from the applied (noisy) action: with the
-    # clean label there (``groq57``) every policy trained on flat + crawl data fell within a
-    # second, flat ground included (docs/results.md, "Mixed flat + stair data")
+    # the previous actions in the observation come from the applied (noisy) action; why:
+    # docs/research/2026-12-22-findings.md#mixed-flat--stair-data-what-makes-a-policy-walk
     layout: str = "groq57_applied"
     stair_heights: tuple[float, ...] = (0.13, 0.17)
     noise: float = 0.2
@@ -64,9 +63,8 @@ class Scale:
     stair_noise: float | None = None
     flat_command_vx: float | str = 1.0  # or "LO:HI", drawn per episode
     # the stair crawl ignores the command (it gets and records its 0.05 m/s) and the trot's
-    # stairs mode follows it (0.1–0.5 m/s, `auto` picks per robot); 0.3 m/s is where the trot
-    # climbs best (160/160 on the training robots at 13 and 17 cm; at 0.1 m/s Go1's 13 cm cell
-    # drops to 12/20 under DART noise 0.2), and it stays well below the flat data's commands
+    # stairs mode follows it (0.1–0.5 m/s); 0.3 m/s is where the trot climbs best
+    # (docs/research/2026-12-22-findings.md#the-pipelines-stair-command-before-03-ms)
     stair_command_vx: float = 0.3
     command_from_data: bool = True
     eval_robots: str = "go1,stoch5,b1,b2,aliengo,stoch3"
@@ -101,9 +99,8 @@ SCALES: dict[str, Scale] = {
 
 
 #: The demo's setting: flat walking from Go1 and Stoch3; Aliengo, B1 and A1 are unseen. Stairs
-#: are evaluated zero-shot. (No student of the built-in stair crawl climbs yet, and with the
-#: clean previous actions of ``groq57`` its data made policies fall on flat ground too; see
-#: docs/results.md, "Mixed flat + stair data".)
+#: are evaluated zero-shot (no student of the built-in stair experts climbs yet:
+#: docs/results.md).
 DEMO_SETTING = SettingSpec(name="demo", description="flat from Go1 and Stoch3",
                            flat=["go1", "stoch3"], stair=[])
 
@@ -177,7 +174,7 @@ def collect_pools(root: Path, cells: dict[str, list[str]], scale: Scale, *, work
         if not robots:
             continue
         path = root / f"pool-{name}"
-        resume = (path / "locodata.json").exists()
+        resume = (path / MANIFEST_NAME).exists()
         reporter.stage(f"collect {name}", f"{','.join(robots)} on {terrains}, {episodes}"
                        f" episode(s) each, ≤{seconds:g} s, command {command_text(vx)} m/s,"
                        f" DART noise {noise_text(noise)}"

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from locodata.errors import LocoDataError
+from locodata.format.files import MANIFEST_NAME
 
 STAGE_FILE = "stage.json"
 
@@ -36,7 +37,7 @@ def stage_key(**inputs: Any) -> str:
 
 def data_fingerprint(dataset_dir: Path) -> dict[str, Any]:
     """What a composed dataset was made from: its provenance and setting (not its timestamps)."""
-    manifest = json.loads((Path(dataset_dir) / "locodata.json").read_text())
+    manifest = json.loads((Path(dataset_dir) / MANIFEST_NAME).read_text())
     return {"provenance": manifest.get("provenance"), "setting": manifest.get("setting"),
             "counts": manifest.get("counts")}
 

@@ -22,6 +22,7 @@ import numpy as np
 from locodata.dataset.opener import open_dataset
 from locodata.dataset.validate import Problem
 from locodata.errors import LocoDataError
+from locodata.format.files import MANIFEST_NAME
 from locodata.sim.env import LocoEnv
 from locodata.sim.robot_model import simulator_record
 
@@ -69,7 +70,7 @@ def engine_warnings(manifest: Any) -> list[Problem]:
     here = simulator_record()
     recorded = manifest.provenance.simulator if manifest.provenance else None
     if recorded is None:
-        return [Problem("warning", "locodata.json", "the dataset does not record the physics"
+        return [Problem("warning", MANIFEST_NAME, "the dataset does not record the physics"
                         f" engine it was simulated with; replaying under {here.name}"
                         f" {here.version}, a divergence may be the engine's")]
     ours = here.model_dump()
@@ -77,7 +78,7 @@ def engine_warnings(manifest: Any) -> list[Problem]:
     if not differs:
         return []
     said = ", ".join(f"{k} {getattr(recorded, k)} (installed: {ours[k]})" for k in differs)
-    return [Problem("warning", "locodata.json", f"recorded with another physics engine: {said};"
+    return [Problem("warning", MANIFEST_NAME, f"recorded with another physics engine: {said};"
                     " a divergence may be the engine's, not the data's")]
 
 

@@ -102,7 +102,8 @@ class StairsExpert(Expert):
     """
 
     name = "stairs"
-    # Go1 on 17 cm stairs, 20 seeds: sigma 0 19/20, 0.02 15/20, 0.05 6/20 (docs/experts.md)
+    # the noise it tolerates, measured: docs/research/2026-12-22-findings.md
+    # ("Crawl: tolerance of DART action noise")
     default_noise = 0.02
     #: the crawl walks at 0.03-0.06 m/s whatever it is asked (0.035-0.056 m/s on 13 and 17 cm
     #: stairs for the four training robots): collect and eval give it, and record, 0.05 m/s

@@ -172,8 +172,7 @@ class TrotExpert(Expert):
         p[K.P_HEIGHT_FILTER] = 0.3
         p[K.P_BALANCE] = o["balance"]
         p[K.P_SPEED_KI] = o["speed_ki"]
-        # on stairs σ 0.05 (Go1 on 13 cm at 0.5 m/s: 18/20, at σ 0.1 14/20); on ramps the
-        # stairs mode keeps the trot's σ 0.2 (it climbs 10-20° at σ 0.2)
+        # on stairs σ 0.05; on ramps the stairs mode keeps the trot's σ 0.2
         on_stairs = self.stairs_mode and self.terrain.kind == "stairs"
         self.default_noise = STAIRS_DEFAULT_NOISE if on_stairs else type(self).default_noise
         self.command_range = STAIRS_COMMAND_RANGE if self.stairs_mode else None

@@ -88,25 +88,23 @@ class StairGait:
         return out
 
 
-#: The measured envelope of the stairs mode (docs/experts.md): the robots and stairs on which
-#: ``auto`` picks the trot over the crawl. Every cell inside it climbed ≥ 19/20 in the benchmark.
+#: The measured envelope of the stairs mode: the robots and stairs on which ``auto`` picks the
+#: trot over the crawl (measured: docs/research/2026-12-22-findings.md, "The trot's stairs
+#: mode").
 MIN_LEG_LENGTH = 0.44  # m: smaller robots (A1 and Lite3, 0.40–0.41 m) keep the crawl
 MIN_TREAD = 0.30  # m: only 0.30 m treads were measured
 MAX_STEP_PER_LEG = 0.33  # riser height / leg length
-#: Legs shorter than this (Go1) get the lower bound below: Go1 climbed 13 cm (0.30 L) 20/20
-#: (19/20 at DART σ 0.05), 14.5 cm (0.33 L) 15/20 at σ 0.05 and 17 cm 1/20.
+#: Legs shorter than this (Go1) get the lower bound below.
 SHORT_LEG_LENGTH = 0.5  # m
 MAX_STEP_PER_SHORT_LEG = 0.30  # riser height / leg length
 MAX_STAIR_SLOPE = 0.58  # riser / tread, about 30°
-#: DART noise the stairs mode collects with by default on stairs. Inside the envelope σ 0.1
-#: still climbs 95–100 % for the larger robots, but Go1 on 13 cm at 0.5 m/s drops from 18/20
-#: (σ 0.05) to 14/20 (σ 0.1).
+#: DART noise the stairs mode collects with by default on stairs (Go1 loses climbs at σ 0.1).
 STAIRS_DEFAULT_NOISE = 0.05
-#: Ramps (``slope``, ``rough-slope``) at least this steep also get the stairs mode by default:
-#: from 10° to 20° it climbed 58–64 of 64 where the flat trot managed 8–60 (σ 0.2, docs/experts.md).
+#: Ramps (``slope``, ``rough-slope``) at least this steep also get the stairs mode by default
+#: (it climbs them where the flat trot falls).
 SLOPE_MODE_MIN_DEGREES = 10.0
-#: Forward speeds (m/s) the stairs mode follows (≥ 58 of 60 climbs at 13 and 17 cm from 0.1 to
-#: 0.7 m/s; 44/60 at 0.05 m/s); ``locodata collect`` clamps stair commands into it.
+#: Forward speeds (m/s) the stairs mode follows; ``locodata collect`` clamps stair commands
+#: into it.
 STAIRS_COMMAND_RANGE = (0.1, 0.5)
 
 
