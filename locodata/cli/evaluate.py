@@ -96,7 +96,13 @@ def eval_command(
     Example: locodata eval --policy runs/s3 --setting-from setting3/ --episodes 3 --out eval-s3
     """
     from locodata.cli.core import console, emit_json, err_console
+    from locodata.eval.config import EvalConfig
     from locodata.eval.evaluate import evaluate
+
+    cfg = EvalConfig.build(
+        policy, robots, terrains, episodes=episodes, seed=seed, workers=workers, batch=batch,
+        command_vx=command_vx, command_from_data=command_from_data, setting_from=setting_from,
+        seconds=seconds, expert=expert, attention=attention, record_qpos=frames, backend=backend)
 
     quiet = as_json
     if as_json:  # stdout carries the JSON only
@@ -106,12 +112,7 @@ def eval_command(
         update = None
     out_dir = Path(out)
     with bar if not quiet else contextlib.nullcontext():
-        results = evaluate(
-            policy, robots, terrains, episodes=episodes, seed=seed, workers=workers,
-            batch=batch, command_vx=command_vx, command_from_data=command_from_data,
-            setting_from=setting_from, seconds=seconds, expert=expert, attention=attention,
-            record_qpos=frames, backend=backend, progress=update,
-        )
+        results = evaluate(cfg, progress=update)
     files = write_outputs(results, out_dir, plots=plots, frames=frames, console=console)
     if as_json:
         emit_json({**results.to_dict(), "files": files})

@@ -34,11 +34,11 @@ from typing import Any
 
 import numpy as np
 
-from locodata import robots as registry
 from locodata.collect.workers import worker_pool
 from locodata.compose.settings import PAPER_LABELS, paper_label
 from locodata.dataset.opener import open_dataset
 from locodata.errors import LocoDataError
+from locodata.eval.config import PAPER_ROBOTS, PAPER_TERRAINS, EvalConfig, EvalError
 from locodata.eval.results import CellResult, EvalResults
 from locodata.eval.rollout import (
     EXPERT,
@@ -57,8 +57,6 @@ from locodata.format.models import RobotSpec
 from locodata.format.terrain import TerrainSpec, parse_terrains
 from locodata.sim.terrains import check_feasible, make_terrain
 
-PAPER_TERRAINS = ("stairs:0.13,stairs:0.17,stairs:0.21,stairs:0.25,stairs:0.29,"
-                  "slope:25,rough-slope:40,flat")
 FLAT_SECONDS = 10.0
 MIN_SECONDS = 10.0
 MAX_SECONDS = 120.0
@@ -68,10 +66,6 @@ ENV_SIGNALS = ("joint_pos", "joint_vel", "projected_gravity", "base_ang_vel", "c
                "foot_pos", "joint_torque", "action")
 
 ProgressFn = Callable[[int, int, JobResult], None]
-
-
-class EvalError(LocoDataError):
-    """Bad evaluation arguments: the policy run, robots, terrains, or the dataset given."""
 
 
 # ------------------------------------------------------------------------------- inputs
@@ -296,87 +290,38 @@ def _job_results(config: RolloutConfig, jobs: list[Job],
 
 
 # ------------------------------------------------------------------------------ evaluate
-def _first_of_each(items: list, key: Any) -> list:
-    """``items`` without repeats (by ``key``), in first-seen order: a robot or terrain named
-    twice is evaluated once (its seeds would otherwise be counted twice)."""
-    seen: dict[Any, Any] = {}
-    for item in items:
-        seen.setdefault(key(item), item)
-    return list(seen.values())
-
-
 def evaluate(
-    policy: str | os.PathLike,
-    robots: str | Sequence[str | RobotSpec] = "go1,stoch5,b1,b2,aliengo,stoch3",
+    policy: str | os.PathLike | EvalConfig,
+    robots: str | Sequence[str | RobotSpec] = PAPER_ROBOTS,
     terrains: str | Sequence[str] = PAPER_TERRAINS,
     *,
-    episodes: int = 1,
-    seed: int = 0,
-    workers: int = 1,
-    batch: int = 8,
-    command_vx: float = 1.0,
-    command_from_data: bool = False,
-    setting_from: str | os.PathLike | None = None,
-    seconds: float | None = None,
-    expert: str = "auto",
-    attention: str | Sequence[str] = "auto",
-    record_qpos: bool = False,
-    pass_threshold: float = 0.5,
-    backend: str = "torch",
     progress: ProgressFn | None = None,
+    **options: Any,
 ) -> EvalResults:
     """Run a policy (a ``locodata train`` run folder) or ``"expert"`` on robots × terrains.
 
     Args:
-        policy: the run directory, or ``"expert"`` for the built-in experts (``expert``).
+        policy: an :class:`~locodata.eval.config.EvalConfig`, or the run directory (or
+            ``"expert"``) with ``robots``, ``terrains`` and ``options`` (the config's other
+            fields: ``episodes``, ``seed``, ``workers``, ``batch``, ``command_vx``,
+            ``command_from_data``, ``setting_from``, ``seconds``, ``expert``, ``attention``,
+            ``record_qpos``, ``pass_threshold``, ``backend``) to build one.
         robots: ids, ``all``, ``training``, ``random:<n>`` (string) or a list.
         terrains: ``stairs:0.13,...,slope:25,rough-slope:40,flat`` or a list.
-        episodes: K episodes per robot × terrain.
-        seed: evaluation seed (episode seeds are derived per robot, terrain and episode).
-        workers: worker processes (the results do not depend on it).
-        batch: episodes of one robot run in lockstep per job (one batched policy step).
-        command_vx: forward command (m/s) unless ``command_from_data``.
-        command_from_data: command each terrain at the median speed of its skill's training
-            episodes (needs ``setting_from`` or a run whose dataset can be opened).
-        setting_from: a composed dataset: robots' roles, the setting, and the data speeds.
-        seconds: one time limit for every cell (default: :func:`default_seconds`).
-        expert: the expert name for ``policy="expert"`` (``auto`` picks per terrain).
-        attention: terrains whose first episode gets attention weights (``auto``: flat, the
-            stairs nearest 17 cm, the first rough slope), ``all``, ``none`` or a list.
-        record_qpos: keep joint positions of the traced episodes (for rendered frames).
-        pass_threshold: success rate at which a cell counts as ✓.
-        backend: what steps the policy: ``torch`` (the run's weights), or the exported
-            artefact that would be deployed, ``onnx`` (``RUN/policy.onnx``) or ``numba``
-            (``RUN/policy_native.npz``); see ``locodata export``.
         progress: called after every job with (episodes done, episodes total, job result).
 
     Raises:
         LocoDataError: a bad run, robot, terrain, dataset or argument (nothing is run).
     """
-
     started = time.perf_counter()
-    if int(episodes) < 1:
-        raise EvalError(f"episodes must be at least 1, got {episodes}")
-    if int(batch) < 1 or int(workers) < 0:
-        raise EvalError("batch must be >= 1 and workers >= 0")
-    if seconds is not None and not seconds > 0:
-        raise EvalError(f"seconds must be positive, got {seconds}")
-    if isinstance(command_vx, bool) or not isinstance(command_vx, int | float | np.number):
-        raise EvalError(f"command_vx must be a number (m/s), got {command_vx!r}"
-                        " (speed ranges are for collection)")
-    if not np.isfinite(command_vx):
-        raise EvalError(f"command_vx must be finite, got {command_vx}")
-    specs = (registry.resolve(robots) if isinstance(robots, str) else
-             [r if isinstance(r, RobotSpec) else registry.get(r) for r in robots])
-    specs = _first_of_each(specs, key=lambda s: s.id)
-    if not specs:
-        raise EvalError("no robots to evaluate")
-    terrain_list = parse_terrains(terrains) if isinstance(terrains, str) else [
-        TerrainSpec.parse(t) if isinstance(t, str) else t for t in terrains]
-    terrain_list = _first_of_each(terrain_list, key=str)
-    if not terrain_list:
-        raise EvalError("no terrains to evaluate")
-    names = [str(t) for t in terrain_list]
+    cfg = policy if isinstance(policy, EvalConfig) else EvalConfig.build(policy, robots,
+                                                                         terrains, **options)
+    policy, specs, names = cfg.policy, list(cfg.robots), list(cfg.terrains)
+    episodes, seed, workers, batch = cfg.episodes, cfg.seed, cfg.workers, cfg.batch
+    command_vx, command_from_data = cfg.command_vx, cfg.command_from_data
+    setting_from, seconds, expert = cfg.setting_from, cfg.seconds, cfg.expert
+    attention, record_qpos, backend = cfg.attention, cfg.record_qpos, cfg.backend
+    pass_threshold = cfg.pass_threshold
 
     is_expert = str(policy) == EXPERT
     run_cfg = None if is_expert else check_run(policy)
@@ -471,6 +416,5 @@ def evaluate(
                        machine=machine_info(), elapsed_s=time.perf_counter() - started)
 
 
-__all__ = ["EvalError", "EvalResults", "PAPER_TERRAINS", "check_run",
-           "commands_by_skill", "default_seconds", "eval_seed", "evaluate", "machine_info",
-           "plan_jobs", "roles_of"]
+__all__ = ["check_run", "commands_by_skill", "default_seconds", "eval_seed", "evaluate",
+           "machine_info", "plan_jobs", "roles_of"]

@@ -9,7 +9,8 @@ import pytest
 
 from locodata.cli import main
 from locodata.errors import LocoDataError, RobotError, TerrainError
-from locodata.eval.evaluate import EvalError, evaluate
+from locodata.eval.config import EvalError
+from locodata.eval.evaluate import evaluate
 
 
 def _copy_run(run, tmp_path, edit):

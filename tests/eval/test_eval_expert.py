@@ -115,7 +115,7 @@ def test_a_robot_or_terrain_named_twice_is_evaluated_once():
 
 
 def test_a_speed_range_is_refused_with_a_clear_error():
-    from locodata.eval.evaluate import EvalError
+    from locodata.eval.config import EvalError
 
     with pytest.raises(EvalError, match="command_vx must be a number"):
         evaluate("expert", robots="go1", terrains="flat", command_vx="0.8:1.2", seconds=0.2)

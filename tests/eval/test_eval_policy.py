@@ -89,7 +89,7 @@ def test_exported_backends_run_the_same_episodes(tiny_run, tmp_path, monkeypatch
     import shutil
 
     from locodata.bc import export_native, export_onnx
-    from locodata.eval.evaluate import EvalError
+    from locodata.eval.config import EvalError
 
     run = tmp_path / "run"
     shutil.copytree(tiny_run, run)
