@@ -18,10 +18,12 @@ console = Console(stderr=True)
 
 @app.command()
 def collect(
-    robots: Annotated[str, typer.Option(help="ids, 'all', 'training' or 'random:<n>[@seed]'")],
-    terrains: Annotated[str, typer.Option(
-        help="flat, stairs:<m>, slope:<deg>, rough-slope:<deg> (comma-separated)")],
     out: Annotated[str, typer.Option(help="output dataset directory")],
+    robots: Annotated[str | None, typer.Option(
+        help="ids, 'all', 'training' or 'random:<n>[@seed]' (with --resume and without"
+             " --robots/--terrains: the stored run's)")] = None,
+    terrains: Annotated[str | None, typer.Option(
+        help="flat, stairs:<m>, slope:<deg>, rough-slope:<deg> (comma-separated)")] = None,
     episodes: Annotated[int, typer.Option(help="episodes per robot × terrain")] = 10,
     seconds: Annotated[float, typer.Option(help="episode time limit (s)")] = 20.0,
     expert: Annotated[str, typer.Option(
@@ -54,7 +56,17 @@ def collect(
 
     require("mujoco", "sim")
     from locodata.collect.collection import collect as run_collect
+    from locodata.collect.config import CollectConfig, CollectError
     from locodata.collect.summary import summary_dict
+
+    if robots is None and terrains is None and resume:
+        config = CollectConfig.resumed_from(out)
+    elif robots is None or terrains is None:
+        raise CollectError("collect needs --robots and --terrains (or --resume of a stored run)")
+    else:
+        config = CollectConfig.build(robots, terrains, episodes=episodes, seconds=seconds,
+                                     expert=expert, seed=seed, noise=noise, pushes=pushes,
+                                     successful_only=successful_only, command_vx=command_vx)
 
     progress = Progress(
         TextColumn("[bold]collect"), BarColumn(), MofNCompleteColumn(),
@@ -78,12 +90,8 @@ def collect(
     quiet = contextlib.redirect_stdout(sys.stderr) if backend == "ray" else contextlib.nullcontext()
     try:
         with quiet:
-            summary = run_collect(
-                out, robots, terrains, episodes=episodes, seconds=seconds, expert=expert,
-                workers=workers, seed=seed, resume=resume, noise=noise, pushes=pushes,
-                successful_only=successful_only, command_vx=command_vx, progress=on_episode,
-                backend=backend, address=address,
-            )
+            summary = run_collect(out, config, workers=workers, resume=resume,
+                                  progress=on_episode, backend=backend, address=address)
     except KeyboardInterrupt:
         progress.stop()
         console.print(f"interrupted: finished episodes are saved in {out};"

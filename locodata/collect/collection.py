@@ -34,7 +34,6 @@ from locodata.collect.config import (
     CollectConfig,
     CollectError,
     ResumeMismatchError,
-    make_config,
     plan_tasks,
 )
 from locodata.collect.ray_backend import RaySession, check_options
@@ -93,8 +92,8 @@ ProgressFn = Callable[[CollectSummary, EpisodeResult], None]
 
 def collect(
     out: str | os.PathLike,
-    robots: str | Sequence[str | RobotSpec],
-    terrains: str | Sequence[str | TerrainSpec],
+    robots: CollectConfig | str | Sequence[str | RobotSpec],
+    terrains: str | Sequence[str | TerrainSpec] | None = None,
     *,
     episodes: int = 10,
     seconds: float = 20.0,
@@ -115,7 +114,10 @@ def collect(
 
     Args:
         out: dataset directory (must not hold a dataset unless ``resume``).
-        robots: ids / ``all`` / ``training`` / ``random:<n>`` (string) or a list.
+        robots: a :class:`~locodata.collect.config.CollectConfig` (then ``terrains`` and the
+            data options below are its own), or ids / ``all`` / ``training`` /
+            ``random:<n>`` (string) or a list, built into one with ``terrains`` and the
+            options (:meth:`~locodata.collect.config.CollectConfig.build`).
         terrains: ``flat,stairs:0.13,slope:25,...`` or a list.
         episodes: episodes per robot × terrain.
         seconds: episode time limit.
@@ -153,9 +155,16 @@ def collect(
     if backend == "ray":  # a missing extra or bad options: before anything is written
 
         check_options(address, **(ray_options or {}))
-    config = make_config(robots, terrains, episodes=episodes, seconds=seconds, expert=expert,
-                         seed=seed, noise=noise, pushes=pushes,
-                         successful_only=successful_only, command_vx=command_vx)
+    if isinstance(robots, CollectConfig):
+        if terrains is not None:
+            raise CollectError("give terrains in the CollectConfig, not beside it")
+        config = robots
+    else:
+        if terrains is None:
+            raise CollectError("collect needs terrains (or a CollectConfig)")
+        config = CollectConfig.build(robots, terrains, episodes=episodes, seconds=seconds,
+                                     expert=expert, seed=seed, noise=noise, pushes=pushes,
+                                     successful_only=successful_only, command_vx=command_vx)
     root = Path(out)
     if root.exists() and not root.is_dir():
         raise CollectError(f"{root}: exists and is not a directory")

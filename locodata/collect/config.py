@@ -3,16 +3,18 @@ episodes with their seeds (every seed derived from the run seed, robot id, terra
 number, so the data does not depend on workers or backend).
 
 Example:
-    >>> config = make_config("go1", "flat", episodes=2, seconds=2.0)   # doctest: +SKIP
+    >>> config = CollectConfig.build("go1", "flat", episodes=2, seconds=2.0)  # doctest: +SKIP
     >>> [t.seed for t in plan_tasks(config)]                           # doctest: +SKIP
 """
 
 from __future__ import annotations
 
 import json
+import os
 import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -21,6 +23,8 @@ from locodata import robots as registry
 from locodata.errors import LocoDataError
 from locodata.experts.base import DEFAULT_DART_NOISE
 from locodata.experts.registry import make_expert
+from locodata.format.files import MANIFEST_NAME
+from locodata.format.manifest import load_manifest
 from locodata.format.models import RobotSpec
 from locodata.format.terrain import TerrainSpec, parse_terrains
 from locodata.sim.robot_model import build_model, simulator_record
@@ -74,6 +78,94 @@ class CollectConfig:
     successful_only: bool = False
     command_vx: tuple[float, float] = (1.0, 1.0)
     cells: tuple[CellPlan, ...] = ()
+
+    @classmethod
+    def build(
+        cls,
+        robots: str | Sequence[str | RobotSpec],
+        terrains: str | Sequence[str | TerrainSpec],
+        *,
+        episodes: int = 10,
+        seconds: float = 20.0,
+        expert: str = "auto",
+        seed: int = 0,
+        noise: float | None = None,
+        pushes: bool = False,
+        successful_only: bool = False,
+        command_vx: float | str | Sequence[float] = 1.0,
+    ) -> CollectConfig:
+        """Validate the arguments (robots, terrains, feasibility, experts, models) up front.
+
+        ``noise=None`` resolves per robot and terrain to the ``default_noise`` of the expert that
+        runs there (``auto``: the one it picks for that robot and terrain); a number applies to
+        every task.
+
+        Raises:
+            LocoDataError: one line naming what is wrong; nothing has been written.
+        """
+
+        if isinstance(robots, str):
+            specs = registry.resolve(robots)
+        else:
+            specs = [r if isinstance(r, RobotSpec) else registry.get(r) for r in robots]
+        if isinstance(terrains, str):
+            terrain_specs = parse_terrains(terrains)
+        else:
+            terrain_specs = [t if isinstance(t, TerrainSpec) else TerrainSpec.parse(t)
+                             for t in terrains]
+        if not specs or not terrain_specs:
+            raise CollectError("collect needs at least one robot and one terrain")
+        if int(episodes) < 1:
+            raise CollectError(f"episodes must be at least 1, got {episodes}")
+        if not seconds > 0:
+            raise CollectError(f"seconds must be positive, got {seconds}")
+        if noise is not None and not noise >= 0:
+            raise CollectError(f"noise must be >= 0, got {noise}")
+        names = [str(t) for t in dict.fromkeys(str(t) for t in terrain_specs)]
+        command_range = _parse_command(command_vx)
+        cells = []
+        for robot in specs:
+            build_model(robot, "flat")
+            for name in names:
+                terrain = make_terrain(name)
+                check_feasible(terrain, robot)
+                agent = make_expert(expert, robot, terrain)
+                lo, hi = (agent.followed_command(v) for v in command_range)
+                cells.append(CellPlan(
+                    robot=robot.id, terrain=name, expert=agent.name,
+                    mode=str(getattr(agent, "mode", "")),
+                    noise=float(noise) if noise is not None else float(agent.default_noise),
+                    command=(lo, hi), params=canonical_params(agent.describe())))
+        return cls(
+            robots=tuple(specs), terrains=tuple(names), episodes=int(episodes),
+            seconds=float(seconds), expert=expert, seed=int(seed),
+            noise=None if noise is None else float(noise),
+            pushes=bool(pushes), successful_only=bool(successful_only),
+            command_vx=command_range,
+            cells=tuple(cells),
+        )
+
+    @classmethod
+    def resumed_from(cls, dataset_dir: str | os.PathLike) -> CollectConfig:
+        """The configuration a dataset written by ``locodata collect`` was collected with,
+        rebuilt from its manifest (its robots' stored RobotSpecs included), so that
+        ``collect(out, CollectConfig.resumed_from(out), resume=True)`` completes the run.
+
+        Raises:
+            CollectError: ``dataset_dir`` holds no dataset written by ``locodata collect``.
+        """
+        manifest = load_manifest(Path(dataset_dir) / MANIFEST_NAME)
+        stored = (manifest.extra or {}).get("collect")
+        if not isinstance(stored, dict) or "robots" not in stored:
+            raise CollectError(f"{dataset_dir}: not a dataset written by locodata collect")
+        specs = [manifest.robots[rid] for rid in stored["robots"]]
+        vx = stored.get("command_vx", [1.0, 1.0])
+        return cls.build(specs, stored["terrains"], episodes=stored["episodes"],
+                         seconds=stored["seconds"], expert=stored.get("expert", "auto"),
+                         seed=stored.get("seed", 0), noise=stored.get("noise"),
+                         pushes=stored.get("pushes", False),
+                         successful_only=stored.get("successful_only", False),
+                         command_vx=vx)
 
     def noise_for(self, terrain: str, robot_id: str | None = None) -> float:
         """The DART noise std of ``robot_id``'s episodes on ``terrain``.
@@ -181,68 +273,3 @@ def _parse_command(command_vx: float | str | Sequence[float]) -> tuple[float, fl
     if len(values) != 2 or not all(np.isfinite(values)) or values[0] > values[1]:
         raise CollectError(f"bad command_vx {command_vx}: one speed or LO:HI with LO <= HI")
     return values[0], values[1]
-
-
-def make_config(
-    robots: str | Sequence[str | RobotSpec],
-    terrains: str | Sequence[str | TerrainSpec],
-    *,
-    episodes: int,
-    seconds: float,
-    expert: str = "auto",
-    seed: int = 0,
-    noise: float | None = None,
-    pushes: bool = False,
-    successful_only: bool = False,
-    command_vx: float | str | Sequence[float] = 1.0,
-) -> CollectConfig:
-    """Validate the arguments (robots, terrains, feasibility, experts, models) up front.
-
-    ``noise=None`` resolves per robot and terrain to the ``default_noise`` of the expert that
-    runs there (``auto``: the one it picks for that robot and terrain); a number applies to
-    every task.
-
-    Raises:
-        LocoDataError: one line naming what is wrong; nothing has been written.
-    """
-
-    if isinstance(robots, str):
-        specs = registry.resolve(robots)
-    else:
-        specs = [r if isinstance(r, RobotSpec) else registry.get(r) for r in robots]
-    if isinstance(terrains, str):
-        terrain_specs = parse_terrains(terrains)
-    else:
-        terrain_specs = [t if isinstance(t, TerrainSpec) else TerrainSpec.parse(t)
-                         for t in terrains]
-    if not specs or not terrain_specs:
-        raise CollectError("collect needs at least one robot and one terrain")
-    if int(episodes) < 1:
-        raise CollectError(f"episodes must be at least 1, got {episodes}")
-    if not seconds > 0:
-        raise CollectError(f"seconds must be positive, got {seconds}")
-    if noise is not None and not noise >= 0:
-        raise CollectError(f"noise must be >= 0, got {noise}")
-    names = [str(t) for t in dict.fromkeys(str(t) for t in terrain_specs)]
-    command_range = _parse_command(command_vx)
-    cells = []
-    for robot in specs:
-        build_model(robot, "flat")
-        for name in names:
-            terrain = make_terrain(name)
-            check_feasible(terrain, robot)
-            agent = make_expert(expert, robot, terrain)
-            lo, hi = (agent.followed_command(v) for v in command_range)
-            cells.append(CellPlan(
-                robot=robot.id, terrain=name, expert=agent.name,
-                mode=str(getattr(agent, "mode", "")),
-                noise=float(noise) if noise is not None else float(agent.default_noise),
-                command=(lo, hi), params=canonical_params(agent.describe())))
-    return CollectConfig(
-        robots=tuple(specs), terrains=tuple(names), episodes=int(episodes),
-        seconds=float(seconds), expert=expert, seed=int(seed),
-        noise=None if noise is None else float(noise),
-        pushes=bool(pushes), successful_only=bool(successful_only),
-        command_vx=command_range,
-        cells=tuple(cells),
-    )

@@ -131,7 +131,9 @@ class EvalConfig:
                                                 "command_vx", "command_from_data", "seconds",
                                                 "setting_from", "pass_threshold")
                    if key in stored}
-        options["attention"] = tuple(stored.get("attention_terrains") or ()) or "none"
+        asked = stored.get("attention")  # older results record only the terrains traced
+        options["attention"] = (asked if isinstance(asked, str) else tuple(asked) if asked
+                                else tuple(stored.get("attention_terrains") or ()) or "none")
         if stored.get("expert"):
             options["expert"] = stored["expert"]
         if stored.get("backend"):

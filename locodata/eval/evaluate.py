@@ -405,6 +405,7 @@ def evaluate(
         "setting": None if manifest is None else manifest.setting,
         "dataset": None if ds is None else ds.uri, "roles": roles, "note": ds_note,
         "pass_threshold": float(pass_threshold),
+        "attention": attention if isinstance(attention, str) else list(attention),
         "attention_terrains": sorted(trace_attention),
         "sim_steps": int(sum(r.sim_steps for r in results)),
         "robot_specs": {r.id: r.model_dump(mode="json") for r in specs},

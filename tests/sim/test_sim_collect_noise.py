@@ -11,7 +11,7 @@ import pytest
 import locodata
 from locodata.cli import main
 from locodata.collect.collection import collect
-from locodata.collect.config import CollectConfig, make_config
+from locodata.collect.config import CollectConfig
 
 MIXED = dict(robots="go1", terrains="flat,stairs:0.13", episodes=1, seconds=0.5)
 
@@ -69,7 +69,7 @@ def test_default_noise_is_each_terrains_expert_default(mixed):
 
 def test_robots_on_one_terrain_keep_their_own_experts_default_noise(tmp_path):
     """`auto` on 17 cm stairs: the crawl for Go1 (σ 0.02), the trot's stairs mode for B2 (0.05)."""
-    config = make_config("go1,b2", "stairs:0.17", episodes=1, seconds=0.5)
+    config = CollectConfig.build("go1,b2", "stairs:0.17", episodes=1, seconds=0.5)
     assert config.noise_by_terrain() == {"stairs:0.17": {"go1": 0.02, "b2": 0.05}}
     with pytest.raises(locodata.LocoDataError, match="different default noise per robot"):
         config.noise_for("stairs:0.17")
@@ -99,18 +99,18 @@ def test_explicit_noise_applies_to_every_task(tmp_path):
 def test_config_resolves_forced_and_policy_experts(tmp_path):
     import torch
 
-    assert make_config("go1", "stairs:0.13", episodes=1, seconds=1.0,
+    assert CollectConfig.build("go1", "stairs:0.13", episodes=1, seconds=1.0,
                        expert="stairs").noise_by_terrain() == {"stairs:0.13": 0.02}
-    assert make_config("go1", "flat,slope:10", episodes=1, seconds=1.0,
+    assert CollectConfig.build("go1", "flat,slope:10", episodes=1, seconds=1.0,
                        expert="stairs").noise_by_terrain() == {"flat": 0.02, "slope:10": 0.02}
     path = tmp_path / "zero.pt"
     torch.jit.script(torch.nn.Linear(48, 12)).save(str(path))
-    config = make_config("go1", "stairs:0.13", episodes=1, seconds=1.0,
+    config = CollectConfig.build("go1", "stairs:0.13", episodes=1, seconds=1.0,
                          expert=f"torchscript:{path}")
     assert config.noise_by_terrain() == {"stairs:0.13": 0.2}
     assert config.noise_for("stairs:0.13") == config.noise_for("stairs:0.13", "go1") == 0.2
     with pytest.raises(locodata.LocoDataError, match="noise must be >= 0"):
-        make_config("go1", "flat", episodes=1, seconds=1.0, noise=-0.1)
+        CollectConfig.build("go1", "flat", episodes=1, seconds=1.0, noise=-0.1)
 
 
 def test_resume_resolves_the_same_way_and_matches_an_uninterrupted_run(mixed, tmp_path):
@@ -167,7 +167,7 @@ def test_a_run_stored_before_auto_chose_per_robot_does_not_resume_onto_another_e
     summary = collect(out, **args, resume=True)
     assert summary.skipped == 1 and summary.episodes == 1
     assert locodata.open(out).episodes["expert"].to_pylist() == ["stairs", "stairs"]
-    fresh = make_config("b2,go1", "stairs:0.13,stairs:0.17", episodes=1, seconds=1.0)
+    fresh = CollectConfig.build("b2,go1", "stairs:0.13,stairs:0.17", episodes=1, seconds=1.0)
     assert fresh.fingerprint()["expert_modes"] == {
         "b2": {"stairs:0.13": "stairs", "stairs:0.17": "stairs"},
         "go1": {"stairs:0.13": "stairs", "stairs:0.17": ""}}
@@ -208,7 +208,7 @@ def test_a_crawl_run_stored_with_the_old_default_noise_is_refused_with_a_hint(tm
 def test_the_crawl_records_the_speed_it_walks_at_and_old_crawl_runs_do_not_resume(
         tmp_path, monkeypatch):
     """The crawl ignores the command: collect gives (and records) its 0.05 m/s, not 1 m/s."""
-    config = make_config("go1,b2", "stairs:0.17", episodes=1, seconds=0.5, command_vx=1.0)
+    config = CollectConfig.build("go1,b2", "stairs:0.17", episodes=1, seconds=0.5, command_vx=1.0)
     assert config.fingerprint()["commands"] == {"go1": {"stairs:0.17": [0.05, 0.05]},
                                                 "b2": {"stairs:0.17": [0.5, 0.5]}}
     runs = {}
@@ -234,7 +234,7 @@ def test_a_run_whose_episodes_ran_other_expert_params_does_not_resume(tmp_path, 
     from locodata.experts.crawl.expert import StairsExpert
 
     args = dict(robots="go1", terrains="stairs:0.17", episodes=2, seconds=0.5, seed=1)
-    config = make_config(**args)
+    config = CollectConfig.build(**args)
     assert config.fingerprint()["expert_params"]["go1"]["stairs:0.17"]["episode_search"] is True
     same = tmp_path / "same"
     stored_as_before(same, monkeypatch, without("expert_params"), **args)
