@@ -7,6 +7,7 @@ that uses them is :mod:`locodata.bc.training.trainer`.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
@@ -15,6 +16,10 @@ from locodata.errors import LocoDataError
 LR_SCHEDULES = ("constant", "cosine")
 SAMPLINGS = ("episodes", "windows")
 
+#: options a resumed run takes from the stored run unless given anew
+RESUMABLE = ("batch", "window", "tbptt", "warmup", "lr", "lr_schedule", "lr_final", "sampling",
+             "burn_in", "seed", "layout", "val_fraction", "robot", "terrain", "skill",
+             "save_every", "log_every", "model", "success", "robot_encoding")
 # changing these on --resume would make the run something else
 FIXED_ON_RESUME = ("data", "batch", "window", "tbptt", "warmup", "lr", "lr_schedule", "lr_final",
                    "sampling", "burn_in", "seed", "layout",
@@ -138,6 +143,25 @@ class TrainConfig:
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
         names = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in names})
+
+    @classmethod
+    def resumed_from(cls, run: str | os.PathLike, **given: Any) -> TrainConfig:
+        """The configuration to continue the run in ``run`` with: the stored run's options
+        (:data:`RESUMABLE`) where ``given`` (the options asked for now; ``None`` = not asked)
+        names none, ``out`` the run itself. ``Trainer(cfg, resume=True)`` then refuses a
+        change that would make the run something else (:data:`FIXED_ON_RESUME`).
+
+        Example:
+            >>> cfg = TrainConfig.resumed_from("runs/a", data="pool/", steps=400)  # doctest: +SKIP
+        """
+        from locodata.bc import checkpoint as ck  # noqa: PLC0415 - the run folder's reader
+
+        stored = ck.read_json(ck.check_run_dir(run) / ck.CONFIG_NAME)["train"]
+        base = {k: stored[k] for k in RESUMABLE if k in stored}
+        asked = {k: v for k, v in given.items() if v is not None}
+        if asked.get("robot_encoding") is False:  # a flag: absent means "as stored"
+            asked.pop("robot_encoding")
+        return cls(**{"out": str(run), **base, **asked})
 
 
 @dataclass

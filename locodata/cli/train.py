@@ -15,12 +15,6 @@ from locodata.cli.progress import stage_progress
 
 console = Console(stderr=True)
 
-# options whose value is taken from the stored run on --resume unless given
-_RESUMABLE = ("batch", "window", "tbptt", "warmup", "lr", "lr_schedule", "lr_final", "sampling",
-              "burn_in", "seed", "layout", "val_fraction",
-              "robot", "terrain", "skill", "save_every", "log_every")
-
-
 def _sigma_line(names: list[str], sigma: list[float]) -> str:
     return " ".join(f"{n}={s:.3f}" for n, s in zip(names, sigma, strict=False))
 
@@ -140,19 +134,15 @@ def train(
         "seed": seed, "layout": layout, "robot": robot, "terrain": terrain, "skill": skill,
         "val_fraction": val_fraction, "save_every": save_every, "log_every": log_every,
     }.items() if v is not None}
-    base: dict[str, Any] = {}
-    if resume and (out / ck.CONFIG_NAME).exists():
-        stored = ck.read_json(ck.check_run_dir(out) / ck.CONFIG_NAME)["train"]
-        base = {k: stored[k] for k in (*_RESUMABLE, "model", "success") if k in stored}
-        robot_encoding = robot_encoding or bool(stored.get("robot_encoding"))
     ctx = dd.init_distributed(dist_backend, device) if dd.launched_by_torchrun() else None
     finished = False
     try:
-        cfg = TrainConfig(data=data, out=str(out), steps=steps, threads=threads,
-                          robot_encoding=robot_encoding,
-                          rank=ctx.rank if ctx else 0, world_size=ctx.world_size if ctx else 1,
-                          device=ctx.device if ctx else dd.resolve_device(device),
-                          **{**base, **given})
+        options = dict(data=data, out=str(out), steps=steps, threads=threads,
+                       robot_encoding=robot_encoding,
+                       rank=ctx.rank if ctx else 0, world_size=ctx.world_size if ctx else 1,
+                       device=ctx.device if ctx else dd.resolve_device(device), **given)
+        stored = resume and (out / ck.CONFIG_NAME).exists()
+        cfg = TrainConfig.resumed_from(out, **options) if stored else TrainConfig(**options)
         trainer = Trainer(cfg, resume=resume)
         if cfg.rank != 0:  # rank 0 reports for the job
             trainer.fit()
