@@ -32,7 +32,7 @@ _EXPORTS: dict[str, tuple[str, bool]] = {
     "GroqLoco": ("locodata.bc.training.network", True),
     "GroqLocoConfig": ("locodata.bc.training.network", True),
     "NativeRunner": ("locodata.bc.deploy.native", False),
-    "ObservationBuilder": ("locodata.bc.deploy.policy", False),
+    "ObservationBuilder": ("locodata.format.observation", False),
     "OnnxRunner": ("locodata.bc.deploy.export", False),
     "Policy": ("locodata.bc.deploy.policy", False),
     "PolicyStep": ("locodata.bc.deploy.step", True),

@@ -29,6 +29,7 @@ from locodata.experts.episode_control import EpisodeRecorder, run_expert_episode
 from locodata.experts.registry import make_expert
 from locodata.format.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
 from locodata.format.models import RobotSpec
+from locodata.format.observation import ObservationBuilder
 from locodata.sim.env import LocoEnv
 from locodata.sim.terrains import RAMP_LENGTH, START_X
 
@@ -260,7 +261,7 @@ class JobRunner:
             self._run_policy_jobs(robot, states, obs_list, priv_list)
 
     def _run_policy_jobs(self, robot: RobotSpec, states, obs_list, priv_list) -> None:
-        from locodata.bc.deploy.policy import ObservationBuilder, Policy  # noqa: PLC0415
+        from locodata.bc.deploy.policy import Policy  # noqa: PLC0415 - the bc extra
 
         n = len(states)
         policy = Policy.load(self.config.policy, num_envs=n, robot=robot, threads=1,
