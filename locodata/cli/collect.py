@@ -12,6 +12,7 @@ from rich.console import Console
 from rich.table import Table
 
 from locodata.cli.app import app
+from locodata.cli.progress import stage_progress
 
 console = Console(stderr=True)
 
@@ -49,8 +50,6 @@ def collect(
              " instance]")] = None,
 ) -> None:
     """Collect expert episodes for robots × terrains into a locodata dataset."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
-
     from locodata.cli.core import emit_json
     from locodata.errors import require
 
@@ -68,22 +67,18 @@ def collect(
                                      expert=expert, seed=seed, noise=noise, pushes=pushes,
                                      successful_only=successful_only, command_vx=command_vx)
 
-    progress = Progress(
-        TextColumn("[bold]collect"), BarColumn(), MofNCompleteColumn(),
-        TextColumn("{task.fields[rate]} ep/s · success {task.fields[success]}"),
-        console=console, auto_refresh=False, transient=False,
-    )
+    progress = stage_progress(console, "collect")
     bar = None
 
     def on_episode(summary, result) -> None:
         nonlocal bar
         if bar is None:
             bar = progress.add_task("collect", total=summary.total, completed=summary.skipped,
-                                    rate="-", success="-")
+                                    info="")
             progress.start()
         rate = summary.episodes / max(summary.elapsed, 1e-9)
-        progress.update(bar, completed=summary.skipped + summary.episodes, rate=f"{rate:.2f}",
-                        success=f"{summary.successes}/{summary.episodes}")
+        progress.update(bar, completed=summary.skipped + summary.episodes,
+                        info=f"{rate:.2f} ep/s · success {summary.successes}/{summary.episodes}")
         progress.refresh()
 
     # Ray prints its cluster messages (e.g. a worker died) on stdout: keep stdout for results

@@ -1,4 +1,5 @@
-"""The progress bar of the long-running commands (``train``, ``eval``, ``demo``)."""
+"""The one progress bar of the long-running commands (``collect``, ``train``, ``eval``, ``demo``,
+``reproduce``)."""
 
 from __future__ import annotations
 
