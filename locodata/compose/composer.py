@@ -39,29 +39,22 @@ from locodata.compose.settings import (
     parse_stair_heights,
     resolve_setting,
 )
-from locodata.dataset.commit import finalize, parquet_bytes, write_manifest
+from locodata.dataset.commit import finalize, write_episodes_and_manifest
 from locodata.dataset.opener import open_dataset
 from locodata.dataset.reader import Dataset
 from locodata.dataset.shards import check_source_unchanged, resolve_source
 from locodata.dataset.writer import DatasetWriter
 from locodata.errors import FormatError, RobotError, SelectionError
-from locodata.format.card import render_card
 from locodata.format.files import (
-    CARD_NAME,
-    EPISODES_NAME,
     MANIFEST_NAME,
-    atomic_write_bytes,
     remove_stale_staging,
     replace_dir,
     sha256_bytes,
     staging_prefix,
 )
-from locodata.format.manifest import load_manifest, parse_manifest
+from locodata.format.manifest import parse_manifest
 from locodata.format.models import (
-    Counts,
     FeatureSpec,
-    FileInfo,
-    Manifest,
     Provenance,
     RobotSpec,
     ShardInfo,
@@ -448,21 +441,9 @@ def _plan(chosen: list[dict[str, Any]], pools: list[_Pool]
 def _write_view(tmp: Path, rows: list[dict[str, Any]], shards: list[ShardInfo],
                 features: dict[str, FeatureSpec], robots: dict[str, RobotSpec],
                 meta: dict[str, Any]) -> None:
-
-    table = episode_rows_to_table(rows)
-    data = parquet_bytes(table)
-    (tmp / EPISODES_NAME).write_bytes(data)
-    manifest = Manifest(
-        name=meta["name"], description=meta["description"], license=meta["license"],
-        created=meta["created"], generator=f"locodata {__version__}", fps=meta["fps"],
-        features=features, robots=robots,
-        counts=Counts(episodes=len(rows), frames=int(sum(r["length"] for r in rows))),
-        episodes_file=FileInfo(path=EPISODES_NAME, rows=len(rows), bytes=len(data),
-                               sha256=sha256_bytes(data)),
-        shards=shards, provenance=meta["provenance"], roles=meta["roles"],
-        setting=meta["setting"],
-    )
-    write_manifest(tmp, manifest)
+    """Commit a view: its episodes table and manifest through the commit protocol, then stats."""
+    write_episodes_and_manifest(tmp, None, episode_rows_to_table(rows), shards, robots=robots,
+                                meta=meta, features=features)
     finalize(tmp)
 
 
@@ -475,6 +456,7 @@ def _write_materialized(tmp: Path, chosen: list[dict[str, Any]], rows: list[dict
         tmp, fps=meta["fps"], robots=list(robots.values()), features=dict(features),
         name=meta["name"], description=meta["description"], license=meta["license"],
         mode="create", commit_every=1 << 30, provenance=meta["provenance"],
+        roles=meta["roles"], setting=meta["setting"], created=meta["created"],
     ) as w:
         wanted: dict[int, list[int]] = {}
         for rec in chosen:
@@ -490,10 +472,6 @@ def _write_materialized(tmp: Path, chosen: list[dict[str, Any]], rows: list[dict
                           terminated=bool(arrays["terminated"][-1]))
     for p in pools:
         p.ds.release()
-    manifest = load_manifest(tmp / MANIFEST_NAME).model_copy(
-        update={"created": meta["created"], "roles": meta["roles"], "setting": meta["setting"]})
-    write_manifest(tmp, manifest)
-    atomic_write_bytes(tmp / CARD_NAME, render_card(manifest, open_dataset(tmp).episodes).encode())
 
 
 def _move_into_place(tmp: Path, out: Path, overwrite: bool) -> None:

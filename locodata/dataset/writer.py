@@ -55,7 +55,14 @@ from locodata.dataset.episode_fields import cast_checked, check_episode_fields
 from locodata.errors import RobotError, WriterError
 from locodata.format.features import FRAME_COLUMNS, feature_table
 from locodata.format.files import DATA_DIR, MANIFEST_NAME, atomic_write_bytes, sha256_bytes
-from locodata.format.models import FeatureSpec, Manifest, Provenance, RobotSpec, ShardInfo
+from locodata.format.models import (
+    FeatureSpec,
+    Manifest,
+    Provenance,
+    RobotSpec,
+    Role,
+    ShardInfo,
+)
 from locodata.format.tables import (
     EPISODE_SCHEMA,
     SHARD_EPISODES_KEY,
@@ -97,6 +104,9 @@ class DatasetWriter:
         shard_size_mb: target maximum shard size after compaction.
         commit_every: commit after this many finished episodes (1 = lose at most the episode
             in flight).
+        provenance, extra: how the dataset was made; free-form metadata.
+        roles, setting, created: a composed dataset's roles and setting, and a creation time
+            other than now (a new dataset only).
     """
 
     def __init__(
@@ -116,6 +126,9 @@ class DatasetWriter:
         extra: dict[str, Any] | None = None,
         compact_on_close: bool = True,
         compute_stats: bool = True,
+        roles: dict[str, Role] | None = None,
+        setting: str | None = None,
+        created: str | None = None,
     ) -> None:
 
         self.root = Path(path)
@@ -169,11 +182,11 @@ class DatasetWriter:
                     "name": name or self.root.name,
                     "description": description,
                     "license": license,
-                    "created": _now(),
+                    "created": created or _now(),
                     "provenance": provenance,
                     "extra": dict(extra or {}),
-                    "roles": None,
-                    "setting": None,
+                    "roles": roles,
+                    "setting": setting,
                     "fps": self.fps,
                 }
                 self._write_empty()

@@ -38,7 +38,6 @@ from typing import Any
 
 import pyarrow.parquet as pq
 
-from locodata.dataset.commit import write_manifest
 from locodata.dataset.opener import open_dataset
 from locodata.dataset.reader import Dataset
 from locodata.dataset.remote import fetch_verified, locator_of, prefetch
@@ -176,7 +175,8 @@ def materialize(ds: Any, out: Path) -> Manifest:
     features = list(m.features)
     with DatasetWriter(out, fps=m.fps, robots=list(m.robots.values()), features=dict(m.features),
                        name=m.name, description=m.description, license=m.license,
-                       mode="create", commit_every=64, provenance=provenance, extra=m.extra) as w:
+                       mode="create", commit_every=64, provenance=provenance, extra=m.extra,
+                       roles=m.roles, setting=m.setting) as w:
         last_shard = None
         for rec in ds.episode_rows():
             if last_shard is not None and rec["shard"] != last_shard:
@@ -189,14 +189,7 @@ def materialize(ds: Any, out: Path) -> Manifest:
             w.add_steps(**arrays)
             w.end_episode(success=bool(rec["success"]), termination=rec["termination"])
     ds.release()
-    manifest = load_manifest(out / MANIFEST_NAME)
-    if m.roles or m.setting:
-        manifest = manifest.model_copy(update={"roles": m.roles, "setting": m.setting})
-        write_manifest(out, manifest)
-
-        episodes = pq.read_table(out / manifest.episodes_file.path)
-        atomic_write_bytes(out / CARD_NAME, render_card(manifest, episodes).encode())
-    return manifest
+    return load_manifest(out / MANIFEST_NAME)
 
 
 def mirror_remote(ds: Any, out: Path) -> Manifest:
