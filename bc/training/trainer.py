@@ -34,7 +34,7 @@ from locodata.bc.training.config import FIXED_ON_RESUME, TrainConfig, TrainRepor
 from locodata.bc.training.epoch import EpochBatch, sample_windows, train_on_batch, train_on_windows
 from locodata.bc.training.holdout import action_mse, mean_action_mse
 from locodata.bc.training.loss import AdaptiveLoss
-from locodata.bc.training.network import ChunkState, GroqLoco, GroqLocoConfig
+from locodata.bc.training.network import GroqLoco, GroqLocoConfig
 from locodata.dataset.opener import open_dataset
 from locodata.dataset.stats import CONSTANT_STD, compute_stats, layout_normalization
 from locodata.errors import LocoDataError, SelectionError
@@ -387,4 +387,4 @@ def train(cfg: TrainConfig, *, resume: bool = False,
     return Trainer(cfg, resume=resume).fit(progress)
 
 
-__all__ = ["ChunkState", "TrainConfig", "TrainReport", "Trainer", "train"]
+__all__ = ["Trainer", "train"]

@@ -39,7 +39,6 @@ from locodata.converters.mcap.importer import (
 )
 from locodata.converters.mcap.mapping import load_mapping
 from locodata.converters.mcap.rosbag import resample
-from locodata.converters.mcap.schemas import PROFILES
 from locodata.converters.staging import check_target, staged_output
 from locodata.dataset.commit import write_manifest
 from locodata.dataset.opener import open_dataset
@@ -53,7 +52,7 @@ from locodata.format.manifest import load_manifest
 from locodata.format.models import FeatureSpec, Manifest, Provenance, RobotSpec
 from locodata.version import __version__
 
-__all__ = ["PROFILES", "McapConversionError", "from_mcap", "to_mcap"]
+__all__ = ["from_mcap", "to_mcap"]
 
 
 def to_mcap(

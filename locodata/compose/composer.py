@@ -30,12 +30,8 @@ import numpy as np
 
 from locodata import robots as registry
 from locodata.compose.settings import (
-    PAPER_LABELS,
     PAPER_STAIR_HEIGHTS,
-    PRESETS,
     SettingSpec,
-    load_setting_file,
-    paper_label,
     parse_stair_heights,
     resolve_setting,
 )
@@ -484,15 +480,4 @@ def _move_into_place(tmp: Path, out: Path, overwrite: bool) -> None:
     replace_dir(tmp, out)
 
 
-__all__ = [
-    "PAPER_LABELS",
-    "PAPER_STAIR_HEIGHTS",
-    "PRESETS",
-    "SettingSpec",
-    "compose",
-    "load_setting_file",
-    "paper_label",
-    "parse_stair_heights",
-    "resolve_setting",
-    "select_episodes",
-]
+__all__ = ["compose", "select_episodes"]

@@ -165,6 +165,37 @@ def bad_arrows(modules: dict[str, Module]) -> list[str]:
     return out
 
 
+def reexports(root: Path | None = None) -> list[str]:
+    """``from M import name`` in library code where M (not a package's ``__init__``) does not
+    define ``name`` but imports it: one name reachable at two addresses."""
+    modules = build()
+    defined: dict[str, set[str]] = {}
+    imported: dict[str, set[str]] = {}
+    for mod in modules.values():
+        tree = ast.parse(mod.path.read_text())
+        own, borrowed = set(), set()
+        for node in tree.body:
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
+                own.add(node.name)
+            elif isinstance(node, ast.Assign | ast.AnnAssign):
+                targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+                own |= {n.id for t in targets for n in ast.walk(t) if isinstance(n, ast.Name)}
+            elif isinstance(node, ast.ImportFrom):
+                borrowed |= {a.asname or a.name for a in node.names}
+        defined[mod.name], imported[mod.name] = own, borrowed - own
+    out = []
+    for mod in modules.values():
+        for node in ast.walk(ast.parse(mod.path.read_text())):
+            if not (isinstance(node, ast.ImportFrom) and node.module in modules):
+                continue
+            if modules[node.module].path.name == "__init__.py":
+                continue
+            for alias in node.names:
+                if alias.name in imported[node.module] and alias.name not in defined[node.module]:
+                    out.append(f"{mod.name}: {alias.name} from {node.module}, which imports it")
+    return out
+
+
 def wing_edges(modules: dict[str, Module]) -> Counter[tuple[str, str]]:
     """How many module imports go from each wing to each other wing."""
     edges: Counter[tuple[str, str]] = Counter()
@@ -199,6 +230,7 @@ def summary(modules: dict[str, Module]) -> dict[str, object]:
         "modules_per_wing": dict(sorted(Counter(wing_of(m) for m in modules).items())),
         "circles": len(circles(modules)),
         "bad_arrows": len(bad_arrows(modules)),
+        "reexports": len(reexports()),
         "in_function_imports": sum(m.inner for m in modules.values()),
         "longest_function": f"{longest[2]}.{longest[1]} ({longest[0]} lines)",
         "longest_module": max((m.lines, m.name) for m in modules.values()),
@@ -216,6 +248,8 @@ def main(argv: list[str] | None = None) -> int:
         print("circle:", " <-> ".join(scc))
     for arrow in bad_arrows(modules):
         print("arrow:", arrow)
+    for line in reexports():
+        print("re-export:", line)
     if args.dot:
         Path(args.dot).write_text(dot(modules))
     return 0

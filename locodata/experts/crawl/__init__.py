@@ -4,3 +4,10 @@
 foothold planner, :mod:`.search` and :mod:`.predict` the in-episode search and the rollouts,
 :mod:`.tick` the compiled ordinary step, the rest its geometry and kernels.
 """
+
+from __future__ import annotations
+
+from locodata.experts.crawl.expert import StairsExpert
+from locodata.experts.crawl.params import CrawlParams
+
+__all__ = ["CrawlParams", "StairsExpert"]
