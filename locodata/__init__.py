@@ -31,27 +31,16 @@ open = open_dataset  # noqa: A001 - the public name is locodata.open
 
 __all__ = [
     "__version__",
-    "FORMAT_VERSION",
-    "Batch",
-    "Dataset",
-    "DatasetWriter",
-    "FormatError",
-    "Layout",
-    "Loader",
-    "LocoDataError",
-    "Manifest",
-    "Problem",
-    "RobotSpec",
-    "SelectionError",
-    "TerrainSpec",
-    "Term",
-    "WriterError",
-    "compose",
-    "get_layout",
-    "open",
-    "open_dataset",
-    "publish",
-    "register_layout",
-    "robots",
-    "validate",
+    # the format
+    "FORMAT_VERSION", "Manifest", "RobotSpec", "TerrainSpec", "robots",
+    # reading and writing datasets
+    "Dataset", "DatasetWriter", "open", "open_dataset",
+    # checking them
+    "Problem", "validate",
+    # feeding a trainer
+    "Batch", "Layout", "Loader", "Term", "get_layout", "register_layout",
+    # composing and publishing
+    "compose", "publish",
+    # errors
+    "FormatError", "LocoDataError", "SelectionError", "WriterError",
 ]
