@@ -19,7 +19,12 @@ Measured in a fresh child process (so its peak RSS is the loader's, not the buil
   map-style ``__getitem__`` and collated into padded episode batches:
   ``arrow`` reads each frame's rows from the shard's arrow table (the way HF ``datasets`` and
   ``LeRobotDataset`` serve frames), ``numpy`` indexes columns already loaded into numpy;
-- ``lerobot`` (only when lerobot imports): ``LeRobotDataset.__getitem__`` on a small export.
+- ``lerobot`` (only when lerobot imports): ``LeRobotDataset.__getitem__`` on a small export;
+- the **numpy floor**: the machine's own cost of the same batches when the work is already done
+  up front: every frame's normalised observation and action preloaded as numpy arrays, then per
+  batch one fancy-index gather of exactly the frames of 400 random episodes and the copy into the
+  zeroed padded outputs. ``loader_over_floor`` (CPU seconds) says how close the loader comes
+  (goal: at least 0.5).
 
 Peak RSS is the child's maximum resident set over opening the dataset, building the loaders and
 drawing their batches (before the baselines run), compared with the dataset's decompressed
@@ -174,6 +179,41 @@ class NumpyFrameDataset:
         return {"obs": obs, "action": c["action"][i]}
 
 
+def preloaded_observations(ds: Any, mean: np.ndarray, std: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The floor's inputs: every frame's normalised groq57 observation and its action, already
+    in numpy (``[frames, 57]``, ``[frames, 12]``), and each episode's first row."""
+    cols, starts = ds.columns(list(GROQ57))
+    n = int(starts[-1])
+    ep = np.repeat(np.arange(len(ds.lengths)), ds.lengths)
+    frame = np.arange(n) - starts[:-1][ep]
+    act = cols["action"].astype(np.float32)
+    lag1 = np.where((frame >= 1)[:, None], np.roll(act, 1, axis=0), 0.0)
+    lag2 = np.where((frame >= 2)[:, None], np.roll(act, 2, axis=0), 0.0)
+    obs = np.concatenate([cols["joint_pos"], cols["joint_vel"], lag1, lag2,
+                          cols["projected_gravity"], cols["base_ang_vel"], cols["command"]],
+                         axis=1).astype(np.float32)
+    obs = (obs - mean) / std
+    return np.ascontiguousarray(obs, np.float32), act, starts
+
+
+def numpy_floor(obs_all: np.ndarray, act_all: np.ndarray, starts: np.ndarray,
+                lengths: np.ndarray, rows: np.ndarray) -> tuple[int, float]:
+    """The floor of a padded batch: one fancy-index gather of exactly the frames of ``rows``
+    from preloaded arrays and the copy into zeroed ``[B, T, ·]`` outputs; (frames, seconds)."""
+    begin = time.perf_counter()
+    lens = lengths[rows]
+    T = int(lens.max())
+    obs = np.zeros((len(rows), T, obs_all.shape[1]), np.float32)
+    act = np.zeros((len(rows), T, act_all.shape[1]), np.float32)
+    mask = np.arange(T)[None, :] < lens[:, None]
+    b, t = np.nonzero(mask)
+    src = starts[rows][b] + t
+    obs[b, t] = obs_all[src]
+    act[b, t] = act_all[src]
+    return int(len(src)), time.perf_counter() - begin
+
+
 def per_frame_batches(frames: Any, starts: np.ndarray, lengths: np.ndarray,
                       rows: np.ndarray, mean: np.ndarray, std: np.ndarray) -> tuple[int, float]:
     """Padded, normalised episode batches of ``rows`` built frame by frame; (frames, seconds)."""
@@ -280,6 +320,18 @@ def measure(path: Path, batches: int, window: int, seed: int) -> dict[str, Any]:
     std = np.maximum(std, 1e-6).astype(np.float32)
     starts = np.concatenate([[0], np.cumsum(ds.lengths)])
     rng = np.random.default_rng(seed)
+    obs_all, act_all, _ = preloaded_observations(ds, mean, std)
+    numpy_floor(obs_all, act_all, starts, ds.lengths, rng.choice(len(ds.lengths), 400))  # warm
+    got = 0
+    cpu = time.process_time()
+    wall = time.perf_counter()
+    for _ in range(batches):
+        rows = rng.choice(len(ds.lengths), size=400, replace=True)
+        got += numpy_floor(obs_all, act_all, starts, ds.lengths, rows)[0]
+    out["floor_frames_per_s"] = got / (time.perf_counter() - wall)
+    out["floor_frames_per_cpu_s"] = got / (time.process_time() - cpu)
+    del obs_all, act_all
+    gc.collect()
     for name, cls, count in (("numpy", NumpyFrameDataset, 48), ("arrow", ArrowFrameDataset, 8)):
         frames = cls(ds)
         rows = rng.choice(len(ds.lengths), size=count, replace=False)
@@ -347,6 +399,10 @@ def main(argv: list[str] | None = None) -> int:
         ("ratio episodes / arrow getitem", f"{m['frames_per_s'] / base:,.0f}x"),
         ("ratio episodes / numpy getitem",
          f"{m['frames_per_s'] / m['numpy_getitem_frames_per_s']:,.1f}x"),
+        ("numpy floor (gather + pad)", f"{m['floor_frames_per_s']:,.0f} frames/s"
+                                      f" ({m['floor_frames_per_cpu_s']:,.0f} per CPU-s)"),
+        ("loader / numpy floor (CPU)",
+         f"{m['frames_per_cpu_s'] / m['floor_frames_per_cpu_s']:.2f} (goal >= 0.5)"),
         ("peak RSS",
          f"{m['peak_rss_mb']:.0f} MB = {m['peak_rss_mb'] / m['data_mb']:.2f}x the data"),
     ]
@@ -366,6 +422,9 @@ def main(argv: list[str] | None = None) -> int:
         "numpy_getitem_frames_per_s": round(m["numpy_getitem_frames_per_s"]),
         "ratio_vs_numpy_getitem": round(m["frames_per_s"] / m["numpy_getitem_frames_per_s"], 2),
         "lerobot_getitem_frames_per_s": None if lerobot is None else round(lerobot),
+        "floor_frames_per_s": round(m["floor_frames_per_s"]),
+        "floor_frames_per_cpu_s": round(m["floor_frames_per_cpu_s"]),
+        "loader_over_floor": round(m["frames_per_cpu_s"] / m["floor_frames_per_cpu_s"], 3),
         "data_mb": round(m["data_mb"], 1),
         "disk_mb": round(m["disk_mb"], 1),
         "rss_over_data": round(m["peak_rss_mb"] / m["data_mb"], 3),
