@@ -2,11 +2,11 @@
 
 Example:
     >>> import numpy as np
-    >>> mask = np.array([[True, True, False]])
-    >>> obs, act = np.ones((1, 3, 2), np.float32), np.ones((1, 3, 1), np.float32)
-    >>> zero_padding(obs, act, mask)
-    >>> obs[0, :, 0].tolist()
-    [1.0, 1.0, 0.0]
+    >>> dst = np.zeros((2, 3), np.float32)
+    >>> put_scaled(dst, np.ones((2, 3), np.float32), (np.full(3, 2.0, np.float32),
+    ...                                               np.zeros(3, np.float32)))
+    >>> dst[0].tolist()
+    [2.0, 2.0, 2.0]
 """
 
 from __future__ import annotations
@@ -78,16 +78,3 @@ def put_scaled(dst: np.ndarray, src: np.ndarray,
     np.multiply(src, norm[0], out=dst)
     if norm[1].any():
         dst += norm[1]
-
-
-def zero_padding(obs: np.ndarray, act: np.ndarray, valid: np.ndarray) -> None:
-    """Zero every padding position (a cheap tail per row when padding only ends rows)."""
-    lengths = valid.sum(axis=1)
-    T = valid.shape[1]
-    if T < 2 or bool((valid[:, :-1] >= valid[:, 1:]).all()):
-        for b in np.nonzero(lengths < T)[0].tolist():
-            obs[b, lengths[b] :] = 0.0
-            act[b, lengths[b] :] = 0.0
-    else:
-        obs[~valid] = 0.0
-        act[~valid] = 0.0

@@ -36,7 +36,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from locodata.dataset.batch import Batch, merge_copies, put_scaled, zero_padding
+from locodata.dataset.batch import Batch, merge_copies, put_scaled
 from locodata.dataset.stats import inverse_std, layout_normalization
 from locodata.errors import SelectionError
 from locodata.format.layouts import ROBOT_ENCODING, Layout, get_layout
@@ -46,8 +46,7 @@ if TYPE_CHECKING:
 
 Mode = Literal["episodes", "windows", "chunks"]
 
-#: Bytes of one gathered block of batch rows (sized to stay in cache).
-_GATHER_BLOCK_BYTES = 1 << 21
+#: Rows normalised at a time while the table is built.
 _FILL_CHUNK_ROWS = 1 << 16
 
 
@@ -139,7 +138,7 @@ class Loader:
 
     # ------------------------------------------------------------------------ frame table
     def _build_table(self, ds: Dataset) -> None:
-        """Read the layout's features into ``self.table`` and plan the gathers.
+        """Read the layout's features into a table, then materialise the observation from it.
 
         The table holds one block per (feature, relative_to_default) the layout reads, the
         action label sharing the action terms' block. When normalising, every block but the
@@ -211,8 +210,6 @@ class Loader:
                     block *= inv
             if stored is not None:  # a raw zero before an episode starts, normalised
                 view(key, slice(n, n + 1))[...] = -stored[0] * stored[1]
-        self.table = table
-        self._before_start = n
         # copies from the raw label block, normalising: (lag, obs col, table col, w, scale, shift)
         label_col = blocks[label_key][0]
         planned = []
@@ -222,71 +219,47 @@ class Loader:
                 planned.append((lag, oc, tc, w, inv.copy(), (-mean * inv).astype(np.float32)))
             else:
                 planned.append((lag, oc, tc, w, None, None))
-        self._label_col = label_col
-        self._copies = merge_copies(planned)
-        self._lags = sorted({lag for lag, *_ in copies if lag > 0})
+        self._materialize(table, n, merge_copies(planned), label_col)
+
+    def _materialize(self, table: np.ndarray, n: int, copies: list[tuple], label_col: int
+                     ) -> None:
+        """Turn the feature table into the layout's observation, row by row: every term (lags
+        included: a row's lag-``k`` columns hold the frame ``k`` before it in its episode, the
+        "before start" value before an episode starts) normalised in place, and the labels
+        apart. A batch is then one ``take`` of whole rows; row ``n`` is the padding (zeros)."""
+        obs = np.zeros((n + 1, self.obs_dim), np.float32)
+        frame = np.arange(n) - np.repeat(self.starts[:-1], self.lengths)
+        for lag, oc, tc, w, scale, shift in copies:
+            dst = obs[:n, oc : oc + w]
+            src = table[: n - lag, tc : tc + w]
+            put_scaled(dst[lag:], src, None if scale is None else (scale, shift))
+            early = np.nonzero(frame < lag)[0]
+            if len(early):
+                value = table[n, tc : tc + w]
+                dst[early] = value if scale is None else value * scale + shift
+        if self._enc.shape[1]:
+            w = self._enc.shape[1]
+            obs[:n, self._enc_col : self._enc_col + w] = self._enc[
+                np.repeat(self.episode_robot, self.lengths)]
+        labels = np.zeros((n + 1, self.action_dim), np.float32)
+        labels[:n] = table[:n, label_col : label_col + self.action_dim]
+        self._obs_table, self._label_table, self._pad_row = obs, labels, n
 
     def gather(self, flat_idx: np.ndarray, frame: np.ndarray, robot_rows: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray]:
-        """Observations ``[B, T, D]`` and actions ``[B, T, A]`` for flat frame indices.
-
-        One ``take`` of whole table rows per block of batch rows; lagged terms are the same
-        gathered rows shifted along time (rows are consecutive frames of an episode), with the
-        first ``lag`` columns gathered separately and episode starts inside a row patched.
+        """Observations ``[B, T, D]`` and actions ``[B, T, A]`` for flat frame indices: one
+        ``take`` of whole rows of the materialised observation table (lagged terms and robot
+        encodings are already in each row).
 
         Args:
             flat_idx: ``[B, T]`` rows of the frame table (``< 0`` = padding, gives zeros).
-            frame: ``[B, T]`` frame index within the episode (for lagged terms).
-            robot_rows: ``[B, T]`` index into ``robot_list`` (``-1`` on padding).
+            frame: ``[B, T]`` frame index within the episode (each row knows its own; kept for
+                callers that pass it).
+            robot_rows: ``[B, T]`` index into ``robot_list`` (likewise already in the rows).
         """
-        B, T = flat_idx.shape
-        valid = flat_idx >= 0
-        obs = np.empty((B, T, self.obs_dim), np.float32)
-        act = np.empty((B, T, self.action_dim), np.float32)
-        # the fast path: valid positions form a prefix of each row, consecutive frames of
-        # episodes (every batch the loader itself makes)
-        consecutive = T < 2 or bool(
-            (valid[:, :-1] >= valid[:, 1:]).all()
-            and ((flat_idx[:, 1:] == flat_idx[:, :-1] + 1) | (frame[:, 1:] == 0)
-                 | ~valid[:, 1:]).all()
-        )
-        heads = {}
-        for lag in self._lags:  # columns t < lag read frames before the batch row starts
-            h = min(lag, T)
-            src = flat_idx[:, :h] if consecutive else flat_idx
-            fr = frame[:, :h] if consecutive else frame
-            heads[lag] = np.where(src >= 0, np.where(fr >= lag, src - lag, self._before_start), -1)
-        step = max(1, _GATHER_BLOCK_BYTES // max(1, T * self.table.shape[1] * 4))
-        lab, A = self._label_col, self.action_dim
-        norm = [None if scale is None else (scale, shift)
-                for *_, scale, shift in self._copies]
-        for b0 in range(0, B, step):
-            rows = slice(b0, b0 + step)
-            out = obs[rows]
-            got = np.take(self.table, flat_idx[rows], axis=0)
-            lagged = {lag: np.take(self.table, heads[lag][rows], axis=0) for lag in self._lags}
-            for (lag, oc, tc, w, *_), nrm in zip(self._copies, norm, strict=True):
-                if lag == 0:
-                    put_scaled(out[..., oc : oc + w], got[..., tc : tc + w], nrm)
-                    continue
-                h = lagged[lag].shape[1]
-                put_scaled(out[:, :h, oc : oc + w], lagged[lag][..., tc : tc + w], nrm)
-                if consecutive and T > lag:
-                    put_scaled(out[:, lag:, oc : oc + w], got[:, : T - lag, tc : tc + w], nrm)
-            act[rows] = got[..., lab : lab + A]
-        if consecutive and self._lags:  # episode starts inside a row: lags read "before start"
-            before = self.table[self._before_start]
-            for lag in self._lags:
-                b, t = np.nonzero(valid[:, lag:] & (frame[:, lag:] < lag))
-                for (lg, oc, tc, w, *_), nrm in zip(self._copies, norm, strict=True):
-                    if lg == lag and len(b):
-                        value = before[tc : tc + w]
-                        obs[b, t + lag, oc : oc + w] = value if nrm is None else (
-                            value * nrm[0] + nrm[1])
-        zero_padding(obs, act, valid)
-        if self._enc.shape[1]:
-            w = self._enc.shape[1]
-            obs[..., self._enc_col : self._enc_col + w] = self._enc[robot_rows]
+        rows = np.where(flat_idx >= 0, flat_idx, self._pad_row)
+        obs = np.take(self._obs_table, rows, axis=0)
+        act = np.take(self._label_table, rows, axis=0)
         return obs, act
 
     @property
@@ -313,7 +286,7 @@ class Loader:
 
     def nbytes(self) -> int:
         """Bytes of the frame table held in memory."""
-        return int(self.table.nbytes)
+        return int(self._obs_table.nbytes + self._label_table.nbytes)
 
     def set_epoch(self, epoch: int) -> None:
         """Make the next iteration epoch ``epoch`` (e.g. to resume a run)."""
