@@ -65,7 +65,7 @@ def test_reproduce_does_not_reuse_a_pool_recorded_under_another_engine(tmp_path,
 
 
 def test_reproduce_keys_its_evaluations_on_the_engine(monkeypatch):
-    from locodata.paper import pipeline as experiment
+    from locodata.paper import pipeline
 
     class Stop(Exception):
         pass
@@ -78,12 +78,12 @@ def test_reproduce_keys_its_evaluations_on_the_engine(monkeypatch):
     monkeypatch.setattr(experiment, "check_stage", stop)
     monkeypatch.setattr(experiment, "sha256_file", lambda path: "w")
     monkeypatch.setattr(experiment, "data_fingerprint", lambda path: {})
-    scale = experiment.scale_named("demo")
+    scale = pipeline.scale_named("demo")
     for version in ("4.1.0", "4.2.0"):
         monkeypatch.setattr(mujoco, "__version__", version)
         with pytest.raises(Stop):
-            experiment.eval_setting("1", Path("run"), Path("data"), Path("root"), scale,
-                                    workers=0, seed=0, reporter=experiment.Reporter())
+            pipeline.eval_setting("1", Path("run"), Path("data"), Path("root"), scale,
+                                    workers=0, seed=0, reporter=pipeline.Reporter())
     assert [k["simulator"]["version"] for k in seen] == ["4.1.0", "4.2.0"]
 
 
