@@ -74,16 +74,16 @@ def test_reproduce_keys_its_evaluations_on_the_engine(monkeypatch):
         raise Stop
 
     seen = []
-    monkeypatch.setattr(experiment, "stage_key", lambda **inputs: seen.append(inputs) or "k")
-    monkeypatch.setattr(experiment, "check_stage", stop)
-    monkeypatch.setattr(experiment, "sha256_file", lambda path: "w")
-    monkeypatch.setattr(experiment, "data_fingerprint", lambda path: {})
+    monkeypatch.setattr(pipeline, "stage_key", lambda **inputs: seen.append(inputs) or "k")
+    monkeypatch.setattr(pipeline, "check_stage", stop)
+    monkeypatch.setattr(pipeline, "sha256_file", lambda path: "w")
+    monkeypatch.setattr(pipeline, "data_fingerprint", lambda path: {})
     scale = pipeline.scale_named("demo")
     for version in ("4.1.0", "4.2.0"):
         monkeypatch.setattr(mujoco, "__version__", version)
         with pytest.raises(Stop):
             pipeline.eval_setting("1", Path("run"), Path("data"), Path("root"), scale,
-                                    workers=0, seed=0, reporter=pipeline.Reporter())
+                                  workers=0, seed=0, reporter=pipeline.Reporter())
     assert [k["simulator"]["version"] for k in seen] == ["4.1.0", "4.2.0"]
 
 
