@@ -139,7 +139,7 @@ class RaySession:
         self._owns = True
 
     def close(self) -> None:
-        """Disconnect (and stop the local instance) if this session started Ray."""
+        """Disconnect, and stop the local Ray instance if this object started it."""
         if self._owns and self.ray.is_initialized():
             self.ray.shutdown()
         self._owns = False

@@ -33,7 +33,7 @@ def fuzz_settings(reader: str, n: int | None = None) -> settings:
                     suppress_health_check=list(HealthCheck), print_blob=True)
 
 
-#: Cases run this session per reader and outcome status (reported at the end of the run).
+#: Cases run in this test process per reader and outcome status (reported at the end of the run).
 COUNTS: dict[str, dict[str, int]] = {}
 
 
