@@ -16,11 +16,12 @@ room for a recurrent model's burn-in; those frames are masked padding).
 Everything is deterministic given ``seed``; ``rank``/``world_size`` give each process of a
 distributed job a disjoint share of the episodes.
 
-On construction the loader reads the features its layout needs once into one float32 frame
-table (relative-to-default and normalised variants already applied, one all-zero padding row
-at the end); a batch is then a handful of blocked gathers from that table, with no per-frame
-Python work. Memory: ``loader.nbytes()`` (about the raw size of the features the layout reads,
-plus one more copy of the action when normalising).
+On construction the loader reads the features its layout needs once and lays the layout's
+observation out as one float32 table, a row per frame: every term normalised, lagged terms
+holding the frames before (the "before start" value before an episode starts), the robot
+encoding, and an all-zero padding row at the end; the action labels stay raw beside it. A
+batch is then one ``take`` of whole rows, with no per-frame Python work. Memory:
+``loader.nbytes()`` (the observation's width plus the action's, per frame).
 
 Example:
     >>> loader = locodata.open("pool/").loader(layout="groq57", batch_size=400)  # doctest: +SKIP
