@@ -51,24 +51,6 @@ class Batch:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
-def merge_copies(copies: list[tuple]) -> list[tuple]:
-    """Merge copies ``(lag, obs column, table column, width, scale, shift)`` of one lag that
-    continue each other in both the observation and the table (and are both plain, or both
-    normalised from the same block) into one."""
-    merged: list[list] = []
-    for lag, oc, tc, w, scale, shift in copies:
-        last = merged[-1] if merged else None
-        if (last and last[0] == lag and last[1] + last[3] == oc and last[2] + last[3] == tc
-                and (scale is None) == (last[4] is None)):
-            last[3] += w
-            if scale is not None:
-                last[4] = np.concatenate([last[4], scale])
-                last[5] = np.concatenate([last[5], shift])
-        else:
-            merged.append([lag, oc, tc, w, scale, shift])
-    return [tuple(m) for m in merged]
-
-
 def put_scaled(dst: np.ndarray, src: np.ndarray,
          norm: tuple[np.ndarray, np.ndarray] | None) -> None:
     """``dst = src`` or, normalising, ``dst = src * scale (+ shift where it is non-zero)``."""

@@ -37,7 +37,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from locodata.dataset.batch import Batch, merge_copies, put_scaled
+from locodata.dataset.batch import Batch, put_scaled
 from locodata.dataset.stats import inverse_std, layout_normalization
 from locodata.errors import SelectionError
 from locodata.format.layouts import ROBOT_ENCODING, Layout, get_layout
@@ -139,33 +139,45 @@ class Loader:
 
     # ------------------------------------------------------------------------ frame table
     def _build_table(self, ds: Dataset) -> None:
-        """Read the layout's features into a table, then materialise the observation from it.
+        """Read the layout's features into one table laid out as the observation.
 
-        The table holds one block per (feature, relative_to_default) the layout reads, the
-        action label sharing the action terms' block. When normalising, every block but the
-        label's is stored normalised with the global stats (so a batch only copies it); terms
-        read from the label's block, kept raw so labels stay exact, are normalised per batch.
-        Row ``n`` is what lagged terms read before an episode starts (raw zeros, normalised
-        like the block) and row ``n + 1`` (= row -1) the padding row.
+        The table holds one block per (feature, relative_to_default) the layout reads. A block
+        that a current-frame term reads is stored in that term's observation columns; the
+        action label has an array of its own, and blocks read only by lagged terms another.
+        When normalising, every block but the label's is stored normalised with the global
+        stats; the label stays raw so labels stay exact. :meth:`_materialize` then fills the
+        lagged terms and the robot encoding, so each row is its frame's whole observation.
+        Row ``n`` is the padding row (zeros).
         """
         widths = self.layout.widths(self.features)
-        blocks: dict[tuple[str, bool], tuple[int, int]] = {}  # key -> (column, width)
         term_keys: list[tuple[str, bool] | None] = []
+        # key -> (array, column, width); arrays: 0 the observation, 1 the labels, 2 the rest
+        blocks: dict[tuple[str, bool], tuple[int, int, int]] = {}
+        label_key = (self.action_feature, False)
+        out_col = 0
         for t, w in zip(self.layout.terms, widths, strict=True):
             key = None if t.feature == ROBOT_ENCODING else (t.stored, t.relative_to_default)
-            if key is not None and key not in blocks:
-                blocks[key] = (sum(b[1] for b in blocks.values()), w)
             term_keys.append(key)
-        label_key = (self.action_feature, False)
-        if label_key not in blocks:
-            blocks[label_key] = (sum(b[1] for b in blocks.values()), self.action_dim)
+            if key is not None and t.lag == 0 and key != label_key and key not in blocks:
+                blocks[key] = (0, out_col, w)  # stored where the observation reads it
+            out_col += w
+        blocks.setdefault(label_key, (1, 0, self.action_dim))
+        aux = 0
+        for key, w in zip(term_keys, widths, strict=True):
+            if key is not None and key not in blocks:
+                blocks[key] = (2, aux, w)
+                aux += w
         n = int(self.lengths.sum())
-        table = np.empty((n + 2, sum(b[1] for b in blocks.values())), np.float32)
-        table[n:] = 0.0
+        arrays = [np.zeros((n + 1, out_col), np.float32),
+                  np.zeros((n + 1, self.action_dim), np.float32),
+                  np.zeros((n + 1, aux), np.float32)]
+        # what lagged terms read before an episode starts, per array
+        before = [np.zeros(a.shape[1], np.float32) for a in arrays]
 
         def view(key: tuple[str, bool], rows: slice = slice(0, n)) -> np.ndarray:
-            col, w = blocks[key]
-            return table[rows, col : col + w] if self.features[key[0]].shape else table[rows, col]
+            i, col, w = blocks[key]
+            cols = slice(col, col + w) if self.features[key[0]].shape else col
+            return arrays[i][rows, cols]
 
         homes: dict[str, tuple[str, bool]] = {}
         for key in blocks:
@@ -193,7 +205,7 @@ class Loader:
                 self._enc_col = out_col
             else:
                 norms.setdefault(key, (mean, inv))
-                copies.append((t.lag, out_col, blocks[key][0], w))
+                copies.append((t.lag, out_col, blocks[key], w))
             out_col += w
         for key in blocks:  # every variant starts from the raw values of its feature
             if homes[key[0]] != key:
@@ -210,41 +222,38 @@ class Loader:
                     block -= mean
                     block *= inv
             if stored is not None:  # a raw zero before an episode starts, normalised
-                view(key, slice(n, n + 1))[...] = -stored[0] * stored[1]
-        # copies from the raw label block, normalising: (lag, obs col, table col, w, scale, shift)
-        label_col = blocks[label_key][0]
-        planned = []
-        for lag, oc, tc, w in copies:
-            if self.norm is not None and tc == label_col:
-                mean, inv = norms[label_key]
-                planned.append((lag, oc, tc, w, inv.copy(), (-mean * inv).astype(np.float32)))
-            else:
-                planned.append((lag, oc, tc, w, None, None))
-        self._materialize(table, n, merge_copies(planned), label_col)
+                i, col, w = blocks[key]
+                before[i][col : col + w] = -stored[0] * stored[1]
+        self._materialize(arrays, n, copies, before, norms.get(label_key))
 
-    def _materialize(self, table: np.ndarray, n: int, copies: list[tuple], label_col: int
-                     ) -> None:
-        """Turn the feature table into the layout's observation, row by row: every term (lags
-        included: a row's lag-``k`` columns hold the frame ``k`` before it in its episode, the
-        "before start" value before an episode starts) normalised in place, and the labels
-        apart. A batch is then one ``take`` of whole rows; row ``n`` is the padding (zeros)."""
-        obs = np.zeros((n + 1, self.obs_dim), np.float32)
+    def _materialize(self, arrays: list[np.ndarray], n: int, copies: list[tuple],
+                     before: list[np.ndarray],
+                     label_norm: tuple[np.ndarray, np.ndarray] | None) -> None:
+        """Complete each row's observation in place: the lagged terms (a row's lag-``k``
+        columns hold the frame ``k`` before it in its episode, the "before start" value before
+        an episode starts), terms read from the other arrays (those from the raw labels
+        normalised), and the robot encoding. A batch is then one ``take`` of whole rows; row
+        ``n`` stays the padding (zeros)."""
+        obs = arrays[0]
         frame = np.arange(n) - np.repeat(self.starts[:-1], self.lengths)
-        for lag, oc, tc, w, scale, shift in copies:
+        for lag, oc, (i, tc, _), w in copies:
+            if lag == 0 and i == 0 and oc == tc:
+                continue  # the block is stored in the term's own columns
+            norm = None
+            if i == 1 and self.norm is not None and label_norm is not None:
+                mean, inv = label_norm
+                norm = (inv.astype(np.float32), (-mean * inv).astype(np.float32))
             dst = obs[:n, oc : oc + w]
-            src = table[: n - lag, tc : tc + w]
-            put_scaled(dst[lag:], src, None if scale is None else (scale, shift))
+            put_scaled(dst[lag:], arrays[i][: n - lag, tc : tc + w], norm)
             early = np.nonzero(frame < lag)[0]
             if len(early):
-                value = table[n, tc : tc + w]
-                dst[early] = value if scale is None else value * scale + shift
+                value = before[i][tc : tc + w]
+                dst[early] = value if norm is None else value * norm[0] + norm[1]
         if self._enc.shape[1]:
             w = self._enc.shape[1]
             obs[:n, self._enc_col : self._enc_col + w] = self._enc[
                 np.repeat(self.episode_robot, self.lengths)]
-        labels = np.zeros((n + 1, self.action_dim), np.float32)
-        labels[:n] = table[:n, label_col : label_col + self.action_dim]
-        self._obs_table, self._label_table, self._pad_row = obs, labels, n
+        self._obs_table, self._label_table, self._pad_row = obs, arrays[1], n
 
     def gather(self, flat_idx: np.ndarray, frame: np.ndarray, robot_rows: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray]:
