@@ -42,7 +42,13 @@ from locodata.format.manifest import (
     parse_manifest,
 )
 from locodata.format.models import FeatureSpec, Manifest, RobotSpec
-from locodata.format.tables import EPISODE_COLUMNS, arrow_to_numpy, arrow_type, primitive_numpy
+from locodata.format.tables import (
+    EPISODE_COLUMNS,
+    arrow_to_numpy,
+    arrow_type,
+    conformed,
+    primitive_numpy,
+)
 from locodata.format.terrain import TerrainSpec
 
 #: Whole shard tables kept in memory by ``Dataset.shard_table`` (least recently used dropped).
@@ -267,12 +273,15 @@ class Dataset:
                 continue
             if name not in table.column_names:
                 raise FormatError(f"{info.path}: column '{name}' is missing")
-            column, want = table[name], arrow_type(specs[name])
-            if column.type != want:
-                raise FormatError(f"{info.path}: column '{name}' has type {column.type},"
-                                  f" the manifest says {want}")
+            column = table[name]
             if column.null_count:
                 raise FormatError(f"{info.path}: column '{name}' has null values")
+            same = conformed(column, specs[name])
+            if same is None:
+                raise FormatError(f"{info.path}: column '{name}' has type {column.type},"
+                                  f" the manifest says {arrow_type(specs[name])}")
+            if same is not column:  # a list form of the feature's fixed-size list
+                table = table.set_column(table.column_names.index(name), name, same)
         return table
 
     def episode(

@@ -26,7 +26,7 @@ from locodata.format.features import FRAME_COLUMNS, REQUIRED_FEATURES
 from locodata.format.files import DATA_DIR, MANIFEST_NAME, check_relative, sha256_bytes, split_uri
 from locodata.format.manifest import newer_minor, parse_manifest, unknown_fields
 from locodata.format.models import FORMAT_VERSION, Manifest
-from locodata.format.tables import arrow_to_numpy, arrow_type
+from locodata.format.tables import arrow_to_numpy, arrow_type, conformed
 
 TIMESTAMP_TOL = 1e-6
 MAX_REPORTED_PER_RULE = 20
@@ -289,10 +289,13 @@ def _check_shard(
             continue
         if table[col].null_count:
             rep.error(name, "null values", column=col)
-        if table[col].type != arrow_type(spec):
+        same = conformed(table[col], spec) if not table[col].null_count else table[col]
+        if same is None:
             rep.error(name,
                       f"type {table[col].type}, expected {arrow_type(spec)} (shape {spec.shape})",
                       column=col)
+        elif same is not table[col]:
+            table = table.set_column(table.column_names.index(col), col, same)
     if any(p.file == name and p.severity == "error" for p in rep.problems):
         return
     cols = {c: arrow_to_numpy(table[c], s) for c, s in specs.items()}

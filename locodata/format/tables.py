@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from locodata.errors import FormatError
 from locodata.format.features import FRAME_COLUMNS
@@ -65,6 +66,30 @@ def arrow_type(spec: FeatureSpec) -> pa.DataType:
     """Arrow type of a feature: scalars plain, vectors as fixed-size lists."""
     base = _PA_DTYPES[spec.dtype]
     return pa.list_(base, spec.shape[0]) if spec.shape else base
+
+
+def conformed(column: pa.ChunkedArray, spec: FeatureSpec) -> pa.ChunkedArray | None:
+    """``column`` as :func:`arrow_type` of ``spec``, or None when it is not a form of it.
+
+    Besides the exact type, a vector feature may be stored as any Parquet list of its dtype
+    (``list``, ``large_list``, or ``fixed_size_list`` with non-null elements): what a writer
+    without Arrow's schema footer produces. Every list must then hold exactly ``shape[0]``
+    non-null values.
+    """
+    want = arrow_type(spec)
+    if column.type == want:
+        return column
+    kind = column.type
+    is_list = (pa.types.is_list(kind) or pa.types.is_large_list(kind)
+               or pa.types.is_fixed_size_list(kind))
+    if not spec.shape or not is_list or kind.value_type != want.value_type:
+        return None
+    lengths = pc.list_value_length(column)
+    if column.null_count or pc.any(pc.not_equal(lengths, spec.shape[0])).as_py():
+        return None
+    if sum(chunk.flatten().null_count for chunk in column.chunks):
+        return None
+    return column.cast(want)
 
 
 def frame_schema(features: Mapping[str, FeatureSpec]) -> pa.Schema:
