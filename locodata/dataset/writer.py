@@ -55,6 +55,7 @@ from locodata.dataset.episode_fields import cast_checked, check_episode_fields
 from locodata.errors import RobotError, WriterError
 from locodata.format.features import FRAME_COLUMNS, feature_table
 from locodata.format.files import DATA_DIR, MANIFEST_NAME, atomic_write_bytes, sha256_bytes
+from locodata.format.manifest import check_appendable
 from locodata.format.models import (
     FeatureSpec,
     Manifest,
@@ -173,6 +174,7 @@ class DatasetWriter:
             if (self.root / MANIFEST_NAME).exists():
                 if mode == "create":  # another process created it since the check above
                     raise WriterError(f"{self.root}: a dataset exists already (use mode='append')")
+                check_appendable(self.root / MANIFEST_NAME)
                 self._adopt(repair(self.root), specs, new_features, fps)
             else:
                 self.fps = float(fps or 50.0)
@@ -485,4 +487,3 @@ def _group_by_size(episodes: list[_Episode], limit: int) -> list[list[_Episode]]
         groups[-1].append(ep)
         size += nbytes
     return groups
-

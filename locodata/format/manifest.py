@@ -11,12 +11,13 @@ from __future__ import annotations
 import json
 import os
 import typing
+import warnings
 from pathlib import Path
 from typing import Any
 
 from pydantic import BaseModel, ValidationError
 
-from locodata.errors import FormatError, VersionError
+from locodata.errors import FormatError, VersionError, WriterError
 from locodata.format.files import check_relative
 from locodata.format.models import FORMAT_NAME, FORMAT_VERSION, Manifest
 
@@ -46,7 +47,12 @@ def parse_manifest(data: bytes, where: str) -> Manifest:
             )
     if newer_minor(version):  # a 1.y reader reads any 1.z: fields added later are ignored
         obj = json.loads(data)
-        unknown_fields(obj, Manifest, prune=True)
+        ignored = unknown_fields(obj, Manifest, prune=True)
+        if ignored:
+            warnings.warn(f"{where}: format_version {version} is newer than this locodata's"
+                          f" ({FORMAT_VERSION}); ignoring the field(s) it does not know:"
+                          f" {', '.join(ignored[:8])}" + (" …" if len(ignored) > 8 else ""),
+                          RuntimeWarning, stacklevel=3)
     try:
         manifest = Manifest.model_validate(obj)
     except ValidationError as exc:
@@ -67,6 +73,23 @@ def parse_manifest(data: bytes, where: str) -> Manifest:
     if manifest.stats is not None:
         check_relative(manifest.stats.path, what=f"{where}: stats")
     return manifest
+
+
+def check_appendable(path: str | os.PathLike) -> None:
+    """Refuse to rewrite the manifest at ``path`` when its format is a newer minor version than
+    this locodata's: the rewrite (an append, a repair) would drop the fields it does not know.
+
+    Raises:
+        WriterError: naming both versions; an unreadable manifest is left to the caller.
+    """
+    try:
+        version = json.loads(Path(path).read_bytes()).get("format_version")
+    except (OSError, ValueError, AttributeError):
+        return
+    if newer_minor(version):
+        raise WriterError(f"{path}: format_version {version} is newer than this locodata's"
+                          f" ({FORMAT_VERSION}); writing to it would drop the fields this"
+                          " version does not know: upgrade locodata, or write a new dataset")
 
 
 def newer_minor(version: Any) -> bool:

@@ -96,6 +96,19 @@ def test_newer_minor_version_is_read_ignoring_new_fields(bad):
     assert ds.manifest.format_version == "1.3" and ds.num_episodes == 16
 
 
+def test_open_warns_on_a_newer_minor_and_a_writer_refuses_to_drop_its_fields(bad):
+    def mutate(m):
+        m["format_version"] = "1.3"
+        m["hologram"] = {"a": 1}
+    rewrite_manifest(bad, mutate)
+    with pytest.warns(RuntimeWarning, match=r"format_version 1\.3 is newer .*: hologram"):
+        locodata.open(bad)
+    before = (bad / "locodata.json").read_bytes()
+    with pytest.raises(locodata.WriterError, match=r"1\.3 is newer .* would drop the fields"):
+        locodata.DatasetWriter(bad, mode="append")
+    assert (bad / "locodata.json").read_bytes() == before
+
+
 @pytest.mark.parametrize("path", ["../outside.parquet", "/etc/passwd", "data/../../x.parquet",
                                   "~/x.parquet", "s3://bucket/x.parquet", "data\\x.parquet"])
 def test_shard_path_escaping_the_dataset(bad, path):
