@@ -22,11 +22,12 @@ from locodata.dataset.shards import resolve_source
 from locodata.dataset.stats import compute_stats
 from locodata.errors import LocoDataError
 from locodata.format.episodes import load_episodes, read_episodes_table
-from locodata.format.features import FRAME_COLUMNS, REQUIRED_FEATURES
+from locodata.format.features import FRAME_COLUMNS, OPTIONAL_FEATURES, REQUIRED_FEATURES
 from locodata.format.files import DATA_DIR, MANIFEST_NAME, check_relative, sha256_bytes, split_uri
 from locodata.format.manifest import newer_minor, parse_manifest, unknown_fields
 from locodata.format.models import FORMAT_VERSION, Manifest
 from locodata.format.tables import arrow_to_numpy, arrow_type, conformed
+from locodata.format.terrain import TerrainSpec
 
 TIMESTAMP_TOL = 1e-6
 MAX_REPORTED_PER_RULE = 20
@@ -135,16 +136,25 @@ def _check_newer_minor(rep: _Report, raw: bytes) -> None:
 
 def _check_manifest(rep: _Report, manifest: Manifest) -> None:
     """Rules on the manifest alone: required features, names, robot keys and model paths."""
-    for name, want in REQUIRED_FEATURES.items():
-        have = manifest.features.get(name)
-        if have is None:
+    for name in REQUIRED_FEATURES:
+        if name not in manifest.features:
             rep.error(MANIFEST_NAME, f"required feature '{name}' is missing from the feature table")
-        elif (have.dtype, have.shape) != (want.dtype, want.shape):
-            rep.error(MANIFEST_NAME, f"required feature '{name}' is {have.dtype}{have.shape},"
-                      f" the format says {want.dtype}{want.shape}", column=name)
-    for name in manifest.features:
+    standard = {**REQUIRED_FEATURES, **OPTIONAL_FEATURES}
+    for name, have in manifest.features.items():
         if name in FRAME_COLUMNS:
             rep.error(MANIFEST_NAME, f"feature name '{name}' is reserved for a frame column")
+        want = standard.get(name)
+        kind = "required" if name in REQUIRED_FEATURES else "standard"
+        if want is not None and (have.dtype, have.shape) != (want.dtype, want.shape):
+            rep.error(MANIFEST_NAME, f"{kind} feature '{name}' is {have.dtype}{have.shape},"
+                      f" the format says {want.dtype}{want.shape}", column=name)
+        elif want is not None and (have.unit, have.kind) != (want.unit, want.kind):
+            rep.error(MANIFEST_NAME, f"{kind} feature '{name}' has unit {have.unit!r} and kind"
+                      f" {have.kind!r}, the format says {want.unit!r} and {want.kind!r}",
+                      column=name)
+        if have.names is not None and len(have.names) != have.width:
+            rep.error(MANIFEST_NAME, f"feature '{name}' has {len(have.names)} names for"
+                      f" {have.width} values", column=name)
     for key, spec in manifest.robots.items():
         if key != spec.id:
             rep.error(MANIFEST_NAME, f"robots['{key}'] holds the spec of robot '{spec.id}'")
@@ -190,6 +200,8 @@ def _check_unlisted_files(rep: _Report, fs: Any, root: str, manifest: Manifest) 
 def _check_episodes(rep: _Report, manifest: Manifest, episodes: pa.Table) -> None:
     f = manifest.episodes_file.path
     idx = episodes["episode_index"].to_numpy()
+    if len(idx) and int(idx.min()) < 0:
+        rep.error(f, f"episode_index {int(idx.min())} is negative")
     if len(np.unique(idx)) != len(idx):
         rep.error(f, "episode_index values are not unique")
     if len(idx) and np.any(np.diff(idx) <= 0):
@@ -208,10 +220,20 @@ def _check_episodes(rep: _Report, manifest: Manifest, episodes: pa.Table) -> Non
                     raise ValueError
             except ValueError:
                 rep.error(f, f"'{col}' is not a JSON object", episode=int(i), column=col)
+    for i, terrain in zip(idx, episodes["terrain"].to_pylist(), strict=False):
+        try:
+            TerrainSpec.parse(terrain)
+        except LocoDataError as exc:
+            rep.error(f, f"terrain {terrain!r} is not a terrain string ({exc})", episode=int(i),
+                      column="terrain")
     if manifest.roles:
         for rid in manifest.roles:
             if rid not in manifest.robots:
                 rep.error(MANIFEST_NAME, f"role given for undefined robot '{rid}'")
+        unroled = sorted(set(episodes["robot_id"].to_pylist()) - set(manifest.roles))
+        if unroled:
+            rep.error(MANIFEST_NAME, f"roles give no role to robot(s) with episodes:"
+                      f" {', '.join(unroled)}")
     local = [i for i, s in enumerate(manifest.shards) if s.source is None]
     shard_col = episodes["shard"].to_numpy()
     for i in local:

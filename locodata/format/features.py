@@ -69,6 +69,16 @@ def feature_table(
     """
     table = dict(REQUIRED_FEATURES)
     if isinstance(extra, dict):
+        for name, spec in extra.items():
+            want = REQUIRED_FEATURES.get(name) or OPTIONAL_FEATURES.get(name)
+            if want is not None and spec != want and (
+                    (spec.dtype, spec.shape, spec.unit, spec.kind)
+                    != (want.dtype, want.shape, want.unit, want.kind)):
+                raise WriterError(
+                    f"feature '{name}' is a standard feature: {want.dtype}{want.shape} in"
+                    f" {want.unit!r}, kind {want.kind!r} (given {spec.dtype}{spec.shape} in"
+                    f" {spec.unit!r}, kind {spec.kind!r}); store other signals under another"
+                    " name")
         table.update(extra)
     else:
         for name in extra or []:

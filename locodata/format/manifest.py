@@ -30,7 +30,7 @@ def parse_manifest(data: bytes, where: str) -> Manifest:
     if len(data) > MAX_MANIFEST_BYTES:
         raise FormatError(f"{where}: manifest is larger than {MAX_MANIFEST_BYTES} bytes")
     try:
-        obj = json.loads(data)
+        obj = json.loads(data, parse_constant=_no_constant)
     except (ValueError, RecursionError, UnicodeDecodeError) as exc:
         raise FormatError(f"{where}: not valid JSON ({' '.join(str(exc).split())})") from None
     if not isinstance(obj, dict):
@@ -46,7 +46,7 @@ def parse_manifest(data: bytes, where: str) -> Manifest:
                 f"({FORMAT_VERSION}); upgrade locodata (pip install -U locodata)"
             )
     if newer_minor(version):  # a 1.y reader reads any 1.z: fields added later are ignored
-        obj = json.loads(data)
+        obj = json.loads(data, parse_constant=_no_constant)
         ignored = unknown_fields(obj, Manifest, prune=True)
         if ignored:
             warnings.warn(f"{where}: format_version {version} is newer than this locodata's"
@@ -73,6 +73,11 @@ def parse_manifest(data: bytes, where: str) -> Manifest:
     if manifest.stats is not None:
         check_relative(manifest.stats.path, what=f"{where}: stats")
     return manifest
+
+
+def _no_constant(token: str) -> Any:
+    """JSON has no NaN or Infinity: Python's reader would accept the tokens, the format not."""
+    raise ValueError(f"{token} is not a JSON number")
 
 
 def check_appendable(path: str | os.PathLike) -> None:

@@ -57,6 +57,12 @@ class FeatureSpec(_Model):
             raise ValueError("shape must be [] or [n] with 0 < n < 2**31")
         return v
 
+    @model_validator(mode="after")
+    def _names_fit(self) -> FeatureSpec:
+        if self.names is not None and len(self.names) != self.width:
+            raise ValueError(f"{len(self.names)} names for {self.width} values")
+        return self
+
     @property
     def width(self) -> int:
         """Number of scalars per frame (1 for scalars)."""

@@ -356,3 +356,56 @@ def test_every_problem_in_one_run(bad):
     rewrite_manifest(bad, lambda m: m["robots"]["go1"].__setitem__("id", "a1"))
     messages = " | ".join(p.message for p in errors(locodata.validate(bad)))
     assert "timestamps" in messages and "holds the spec" in messages
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (lambda m: m["features"]["joint_pos"].update(unit="deg", kind="info"),
+     "required feature 'joint_pos' has unit 'deg' and kind 'info'"),
+    (lambda m: m["features"].__setitem__("base_lin_vel", {
+        "dtype": "float64", "shape": [5], "unit": "km/h", "kind": "privileged"}),
+     "standard feature 'base_lin_vel' is float64[5]"),
+    (lambda m: m["features"].__setitem__("foot_contact", {
+        "dtype": "bool", "shape": [4], "unit": "1", "kind": "privileged"}),
+     "standard feature 'foot_contact' is bool[4]"),
+])
+def test_standard_features_keep_their_definition(bad, edit, needle):
+    rewrite_manifest(bad, edit)
+    only_error(locodata.validate(bad), needle, file="locodata.json")
+
+
+def test_wrong_length_names_and_non_json_numbers_are_refused(bad):
+    rewrite_manifest(bad, lambda m: m["features"]["joint_vel"].__setitem__("names", ["a"] * 11))
+    problems = locodata.validate(bad)
+    assert any("11 names for 12 values" in p.message for p in errors(problems))
+    with pytest.raises(FormatError, match="11 names for 12 values"):
+        locodata.open(bad)
+    rewrite_manifest(bad, lambda m: m["features"]["joint_vel"].__setitem__("names", None))
+    robot = sorted(json.loads((bad / "locodata.json").read_text())["robots"])[0]
+    rewrite_manifest(bad, lambda m: m["robots"][robot].__setitem__("kp", float("nan")))
+    assert "NaN" in (bad / "locodata.json").read_text()
+    with pytest.raises(FormatError, match="NaN is not a JSON number"):
+        locodata.open(bad)
+
+
+def test_episode_rows_follow_the_spec(bad):
+    def edit(table):
+        index = table["episode_index"].to_pylist()
+        index[0] = -1
+        terrain = table["terrain"].to_pylist()
+        terrain[1] = "bogus:!!"
+        table = table.set_column(table.column_names.index("episode_index"), "episode_index",
+                                 pa.array(index, pa.int64()))
+        return table.set_column(table.column_names.index("terrain"), "terrain",
+                                pa.array(terrain, pa.string()))
+    rewrite_episodes(bad, edit)
+    problems = errors(locodata.validate(bad))
+    assert any("episode_index -1 is negative" in p.message for p in problems)
+    assert any("terrain 'bogus:!!' is not a terrain string" in p.message for p in problems)
+
+
+def test_roles_cover_every_robot_with_episodes(bad):
+    def edit(m):
+        robots = sorted(m["robots"])
+        m["roles"] = {robots[0]: "FO"}
+    rewrite_manifest(bad, edit)
+    only_error(locodata.validate(bad), "roles give no role to robot(s) with episodes")
