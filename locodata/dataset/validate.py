@@ -20,6 +20,7 @@ import pyarrow.parquet as pq
 from locodata.dataset.opener import open_dataset
 from locodata.dataset.shards import resolve_source
 from locodata.dataset.stats import compute_stats
+from locodata.dataset.writer import TERMINAL_REASONS
 from locodata.errors import LocoDataError
 from locodata.format.episodes import load_episodes, read_episodes_table
 from locodata.format.features import FRAME_COLUMNS, OPTIONAL_FEATURES, REQUIRED_FEATURES
@@ -330,8 +331,9 @@ def _check_shard(
                 rep.error(name, f"non-finite value at row {row} (episode {episode})",
                           column=c)
     sel = episodes.filter(pa.compute.equal(episodes["shard"], i))
-    for ep, off, L in zip(sel["episode_index"].to_pylist(), sel["row_offset"].to_pylist(),
-                          sel["length"].to_pylist(), strict=False):
+    for ep, off, L, why in zip(sel["episode_index"].to_pylist(), sel["row_offset"].to_pylist(),
+                               sel["length"].to_pylist(), sel["termination"].to_pylist(),
+                               strict=False):
         sl = slice(off, off + L)
         eidx = cols["episode_index"][sl]
         if len(eidx) != L:
@@ -353,6 +355,12 @@ def _check_shard(
         ends = cols["terminated"][sl] | cols["truncated"][sl]
         if L and (not ends[-1] or ends[:-1].any()):
             rep.warn(name, "terminated/truncated should be set on the last frame only", episode=ep)
+        if L and why in TERMINAL_REASONS and cols["truncated"][sl][-1]:
+            rep.error(name, f"an episode that ended by '{why}' (a terminal condition) is flagged"
+                      " truncated", episode=ep, column="truncated")
+        if L and why == "time_limit" and cols["terminated"][sl][-1]:
+            rep.error(name, "an episode that ended at its time limit is flagged terminated",
+                      episode=ep, column="terminated")
 
 
 def _check_stats(rep: _Report, fs: Any, root: str, manifest: Manifest, deep: bool) -> None:

@@ -409,3 +409,19 @@ def test_roles_cover_every_robot_with_episodes(bad):
         m["roles"] = {robots[0]: "FO"}
     rewrite_manifest(bad, edit)
     only_error(locodata.validate(bad), "roles give no role to robot(s) with episodes")
+
+
+def test_termination_agrees_with_the_last_frames_flags(bad):
+    ds = locodata.open(bad)
+    last = ds.episode(int(ds.episode_indices[0]), ["terminated", "truncated"])
+    assert last["truncated"][-1] and not last["terminated"][-1]  # a time-limit episode
+    assert not errors(locodata.validate(bad))
+
+    def fall(table):
+        why = table["termination"].to_pylist()
+        why[0] = "fall"
+        return table.set_column(table.column_names.index("termination"), "termination",
+                                pa.array(why, pa.string()))
+    rewrite_episodes(bad, fall)
+    only_error(locodata.validate(bad), "ended by 'fall' (a terminal condition) is flagged"
+                                       " truncated")
