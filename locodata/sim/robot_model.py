@@ -44,6 +44,13 @@ ROBOT_CONAFFINITY = 1
 FOOT_FRICTION = 1.0
 
 
+#: Names of the sites and sensors locodata adds to a robot's model, prefixed so that they never
+#: collide with a user model's own (most robot files already have a site named ``imu``).
+PREFIX = "locodata_"
+IMU_SITE = f"{PREFIX}imu"
+TRUNK_TOUCH = f"{PREFIX}trunk_touch"
+
+
 def _mj():
     return require("mujoco", "sim")
 
@@ -275,30 +282,31 @@ def _add_actuators_and_sensors(
         tau = robot.joint_torque_limit[j]
         act.forcerange = [-tau, tau]
     trunk = spec.body(trunk_name)
-    trunk.add_site(name="imu", pos=[0, 0, 0], size=[0.01, 0, 0])
+    trunk.add_site(name=IMU_SITE, pos=[0, 0, 0], size=[0.01, 0, 0])
     trunk_h = trunk_height_of(robot)
     trunk.add_site(
-        name="trunk_touch",
+        name=TRUNK_TOUCH,
         type=mj.mjtGeom.mjGEOM_BOX,
         size=[robot.base_length / 2 + 0.01, robot.base_width / 2 + 0.01, trunk_h / 2 + 0.01],
         rgba=[0, 0, 0, 0],
     )
-    spec.add_sensor(name="trunk_touch", type=mj.mjtSensor.mjSENS_TOUCH,
-                    objtype=mj.mjtObj.mjOBJ_SITE, objname="trunk_touch")
+    spec.add_sensor(name=TRUNK_TOUCH, type=mj.mjtSensor.mjSENS_TOUCH,
+                    objtype=mj.mjtObj.mjOBJ_SITE, objname=TRUNK_TOUCH)
     for leg_name, geom_name in zip(LEG_ORDER, feet, strict=True):
         geom = spec.geom(geom_name)
         radius = float(geom.size[0]) if geom.size[0] > 0 else robot.foot_radius
         body = geom.parent
-        body.add_site(name=f"{leg_name}_foot_touch", pos=list(geom.pos),
-                      size=[1.15 * radius, 0, 0], rgba=[0, 0, 0, 0])
-        spec.add_sensor(name=f"{leg_name}_foot_touch", type=mj.mjtSensor.mjSENS_TOUCH,
-                        objtype=mj.mjtObj.mjOBJ_SITE, objname=f"{leg_name}_foot_touch")
+        touch = f"{PREFIX}{leg_name}_foot_touch"
+        body.add_site(name=touch, pos=list(geom.pos), size=[1.15 * radius, 0, 0],
+                      rgba=[0, 0, 0, 0])
+        spec.add_sensor(name=touch, type=mj.mjtSensor.mjSENS_TOUCH,
+                        objtype=mj.mjtObj.mjOBJ_SITE, objname=touch)
     for kind, stype in (("gyro", mj.mjtSensor.mjSENS_GYRO),
                         ("accelerometer", mj.mjtSensor.mjSENS_ACCELEROMETER),
                         ("velocimeter", mj.mjtSensor.mjSENS_VELOCIMETER),
                         ("framequat", mj.mjtSensor.mjSENS_FRAMEQUAT)):
-        spec.add_sensor(name=f"imu_{kind}", type=stype, objtype=mj.mjtObj.mjOBJ_SITE,
-                        objname="imu")
+        spec.add_sensor(name=f"{IMU_SITE}_{kind}", type=stype, objtype=mj.mjtObj.mjOBJ_SITE,
+                        objname=IMU_SITE)
 
 
 def build_spec(robot: RobotSpec | str, terrain: Terrain | TerrainSpec | str | None = None):
@@ -364,9 +372,10 @@ def build_model(robot: RobotSpec | str, terrain: Terrain | TerrainSpec | str | N
         trunk_body=int(trunk_body),
         foot_geoms=np.array([mj.mj_name2id(model, mj.mjtObj.mjOBJ_GEOM, g) for g in feet],
                             dtype=np.int64),
-        foot_touch_adr=np.array([sensor[f"{leg}_foot_touch"] for leg in LEG_ORDER], np.int64),
-        trunk_touch_adr=sensor["trunk_touch"],
-        imu_site=mj.mj_name2id(model, mj.mjtObj.mjOBJ_SITE, "imu"),
+        foot_touch_adr=np.array([sensor[f"{PREFIX}{leg}_foot_touch"] for leg in LEG_ORDER],
+                                np.int64),
+        trunk_touch_adr=sensor[TRUNK_TOUCH],
+        imu_site=mj.mj_name2id(model, mj.mjtObj.mjOBJ_SITE, IMU_SITE),
     )
     return model, info
 

@@ -77,6 +77,27 @@ def test_user_mjcf_with_joint_map(user_mjcf):
     assert data.qpos[info.root_qpos + 2] > 0.9 * spec.nominal_height
 
 
+def test_user_mjcf_with_its_own_imu_site_and_sensors(user_mjcf, tmp_path):
+    import mujoco
+
+    path = user_mjcf({})
+    spec = mujoco.MjSpec.from_file(path)
+    trunk = spec.body("trunk")
+    trunk.add_site(name="imu", pos=[0, 0, 0.01], size=[0.01, 0, 0])
+    trunk.add_site(name="trunk_touch", pos=[0, 0, 0], size=[0.01, 0, 0])
+    spec.add_sensor(name="imu_gyro", type=mujoco.mjtSensor.mjSENS_GYRO,
+                    objtype=mujoco.mjtObj.mjOBJ_SITE, objname="imu")
+    own = tmp_path / "with_imu.xml"
+    own.write_text(spec.to_xml())
+    robot = robots.get("go1").model_copy(update={
+        "id": "user-go1-imu", "model": ModelSource(kind="mjcf", path=str(own))})
+    model, info = build_model(robot, "flat")
+    assert mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "imu") != info.imu_site
+    data, trunk_contact = stand(model, info, seconds=0.5)
+    assert trunk_contact == 0.0
+    assert data.qpos[info.root_qpos + 2] > 0.9 * robot.nominal_height
+
+
 def test_user_mjcf_missing_joint_is_one_clear_error(user_mjcf):
     path = user_mjcf({"FL_knee": "something_else"})
     spec = robots.get("go1").model_copy(update={
