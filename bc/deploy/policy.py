@@ -160,6 +160,24 @@ class Policy:
         self._builder.record_action(action)
         return action if batched else action[0]
 
+    def record_applied(self, action: np.ndarray) -> None:
+        """Record ``action`` (``[A]``, or ``[N, A]`` batched) as the action applied at the last
+        step, in place of the policy's own output: the ``action`` terms of the next steps
+        then read what the robot really did (noise added, or an expert's action mixed in, as
+        in DART or DAgger rollouts). Call it after :meth:`step`, before the next one.
+
+        Example:
+            >>> a = policy.step(signals)                                   # doctest: +SKIP
+            >>> policy.record_applied(a + np.random.normal(0, 0.1, a.shape))  # doctest: +SKIP
+        """
+        applied = np.asarray(action, np.float32)
+        if applied.shape not in ((self.action_dim,), (self.num_envs, self.action_dim)):
+            raise LocoDataError(f"applied action has shape {applied.shape}, expected"
+                                f" ({self.action_dim},) or ({self.num_envs}, {self.action_dim})")
+        if not np.isfinite(applied).all():
+            raise LocoDataError("applied action has NaN or inf; nothing recorded")
+        self._builder.replace_last_action(applied.reshape(-1, self.action_dim))
+
     def _refuse_non_finite(self, vec: np.ndarray) -> None:
         # a NaN would stay in the carried state for the rest of the episode
         bad = np.flatnonzero(~np.isfinite(vec).all(0))

@@ -145,3 +145,10 @@ class ObservationBuilder:
         if h is not None:
             h[:, :-1] = h[:, 1:]
             h[:, -1] = action
+
+    def replace_last_action(self, action: np.ndarray) -> None:
+        """Make the action recorded last ``action`` (the one actually applied, when it was
+        not the policy's own: exploration noise, or another driver's action)."""
+        h = self.history.get("action")
+        if h is not None:
+            h[:, -1] = action

@@ -85,6 +85,27 @@ def test_dict_input_feeds_back_its_own_actions(syn_ds, trained_run):
         assert act.shape == (12,) and act.dtype == np.float32
 
 
+def test_record_applied_feeds_back_the_applied_action(syn_ds, trained_run):
+    _, ep, _ = first_episode(syn_ds)
+    a, b = Policy.load(trained_run), Policy.load(trained_run)
+    a.reset()
+    b.reset()
+    rng = np.random.default_rng(3)
+    prev = [np.zeros(12, np.float32), np.zeros(12, np.float32)]
+    for t in range(40):
+        act = a.step({k: ep[k][t] for k in SIGNALS})
+        vec = np.concatenate([ep["joint_pos"][t], ep["joint_vel"][t], prev[0], prev[1],
+                              ep["projected_gravity"][t], ep["base_ang_vel"][t], ep["command"][t]])
+        np.testing.assert_allclose(act, b.step(vec), atol=1e-6)
+        applied = (act + rng.normal(0, 0.3, 12)).astype(np.float32)
+        a.record_applied(applied)
+        prev = [applied, prev[0]]
+    with pytest.raises(LocoDataError, match="applied action has shape"):
+        a.record_applied(np.zeros(11))
+    with pytest.raises(LocoDataError, match="NaN or inf"):
+        a.record_applied(np.full(12, np.nan))
+
+
 @pytest.mark.parametrize("which", [[1], np.array([False, True, False])],
                          ids=["indices", "boolean-mask"])
 def test_batched_envs_with_partial_reset_equal_single_envs(syn_ds, trained_run, which):
