@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import sys
 from typing import Annotated
 
@@ -42,6 +43,9 @@ def collect(
         "--successful-only", help="store only successful episodes")] = False,
     command_vx: Annotated[str, typer.Option(
         help="forward command (m/s): V or LO:HI drawn per episode")] = "1.0",
+    expert_options: Annotated[str | None, typer.Option(
+        help="the expert's options as a JSON object, e.g. '{\"stair_gait\": {\"clearance\":"
+             " 0.15}}'")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print the summary as JSON")] = False,
     backend: Annotated[str, typer.Option(
         help="local (--workers processes here) or ray (Ray tasks on a cluster)")] = "local",
@@ -58,6 +62,12 @@ def collect(
     from locodata.collect.config import CollectConfig, CollectError
     from locodata.collect.summary import summary_dict
 
+    options = None
+    if expert_options is not None:
+        try:
+            options = json.loads(expert_options)
+        except ValueError as exc:
+            raise CollectError(f"--expert-options is not JSON ({exc})") from None
     if robots is None and terrains is None and resume:
         config = CollectConfig.resumed_from(out)
     elif robots is None or terrains is None:
@@ -65,7 +75,8 @@ def collect(
     else:
         config = CollectConfig.build(robots, terrains, episodes=episodes, seconds=seconds,
                                      expert=expert, seed=seed, noise=noise, pushes=pushes,
-                                     successful_only=successful_only, command_vx=command_vx)
+                                     successful_only=successful_only, command_vx=command_vx,
+                                     expert_options=options)
 
     progress = stage_progress(console, "collect")
     bar = None

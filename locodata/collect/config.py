@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import os
 import zlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -78,6 +78,12 @@ class CollectConfig:
     successful_only: bool = False
     command_vx: tuple[float, float] = (1.0, 1.0)
     cells: tuple[CellPlan, ...] = ()
+    expert_options: str = "{}"  # keyword options of the expert, as canonical JSON
+
+    @property
+    def options(self) -> dict[str, Any]:
+        """The expert's keyword options (``make_expert(name, robot, terrain, **options)``)."""
+        return json.loads(self.expert_options)
 
     @classmethod
     def build(
@@ -93,6 +99,7 @@ class CollectConfig:
         pushes: bool = False,
         successful_only: bool = False,
         command_vx: float | str | Sequence[float] = 1.0,
+        expert_options: Mapping[str, Any] | None = None,
     ) -> CollectConfig:
         """Validate the arguments (robots, terrains, feasibility, experts, models) up front.
 
@@ -123,13 +130,16 @@ class CollectConfig:
             raise CollectError(f"noise must be >= 0, got {noise}")
         names = [str(t) for t in dict.fromkeys(str(t) for t in terrain_specs)]
         command_range = _parse_command(command_vx)
+        if expert_options is not None and not isinstance(expert_options, Mapping):
+            raise CollectError(f"expert options must be a JSON object, got {expert_options!r}")
+        options = dict(expert_options or {})
         cells = []
         for robot in specs:
             build_model(robot, "flat")
             for name in names:
                 terrain = make_terrain(name)
                 check_feasible(terrain, robot)
-                agent = make_expert(expert, robot, terrain)
+                agent = _expert(expert, robot, terrain, options)
                 lo, hi = (agent.followed_command(v) for v in command_range)
                 cells.append(CellPlan(
                     robot=robot.id, terrain=name, expert=agent.name,
@@ -143,6 +153,7 @@ class CollectConfig:
             pushes=bool(pushes), successful_only=bool(successful_only),
             command_vx=command_range,
             cells=tuple(cells),
+            expert_options=canonical_params(options),
         )
 
     @classmethod
@@ -165,7 +176,7 @@ class CollectConfig:
                          seed=stored.get("seed", 0), noise=stored.get("noise"),
                          pushes=stored.get("pushes", False),
                          successful_only=stored.get("successful_only", False),
-                         command_vx=vx)
+                         command_vx=vx, expert_options=stored.get("expert_options"))
 
     def noise_for(self, terrain: str, robot_id: str | None = None) -> float:
         """The DART noise std of ``robot_id``'s episodes on ``terrain``.
@@ -211,6 +222,7 @@ class CollectConfig:
             "expert_modes": self.by_cell(lambda c: c.mode),
             "commands": self.by_cell(lambda c: list(c.command)),
             "expert_params": self.by_cell(lambda c: json.loads(c.params)),
+            "expert_options": self.options,
             "simulator": simulator_record().model_dump(mode="json"),
         }
 
@@ -232,6 +244,15 @@ class EpisodeTask:
     number: int
     seed: int
 
+
+
+def _expert(name: str, robot: RobotSpec, terrain: Any, options: dict[str, Any]) -> Any:
+    """``make_expert`` with the run's options; a bad option is one line naming the expert."""
+    try:
+        return make_expert(name, robot, terrain, **options)
+    except (TypeError, ValueError) as exc:
+        raise CollectError(f"expert '{name}' on {robot.id} × {terrain.name}: bad expert"
+                           f" options {options} ({exc})") from None
 
 
 def canonical_params(params: dict[str, Any]) -> str:

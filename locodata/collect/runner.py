@@ -91,7 +91,7 @@ class EpisodeRunner:
             env = LocoEnv(robot, task.terrain, command=(cfg.command_vx[0], 0.0, 0.0),
                           episode_seconds=cfg.seconds,
                           action_noise=cfg.noise_for(task.terrain, robot.id), pushes=cfg.pushes)
-            expert = make_expert(cfg.expert, robot, env.terrain)
+            expert = make_expert(cfg.expert, robot, env.terrain, **cfg.options)
             self._cache[key] = (env, expert)
         return self._cache[key]
 

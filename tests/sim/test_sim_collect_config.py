@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -50,3 +52,28 @@ def test_resumed_from_rebuilds_the_stored_run(tmp_path, capsys):
         CollectConfig.resumed_from(make_synthetic_dataset(
             tmp_path / "syn", robots=["go1"], terrains=["flat"], episodes_per_group=1,
             length=5).root)
+
+
+def test_expert_options_reach_the_expert_and_are_recorded(tmp_path, capsys):
+    options = {"stair_gait": {"clearance": 0.15}}
+    config = CollectConfig.build("aliengo", "stairs:0.13", episodes=1, seconds=0.4,
+                                 expert="trot", expert_options=options)
+    assert config.options == options
+    collect(tmp_path / "pool", config, workers=0)
+    ds = locodata.open(tmp_path / "pool")
+    extra = json.loads(ds.episodes["extra"][0].as_py())
+    assert extra["expert_params"]["stair_gait"]["clearance"] == 0.15
+    assert CollectConfig.resumed_from(tmp_path / "pool") == config
+    with pytest.raises(CollectError, match=r"expert 'trot' on aliengo × stairs:0.13: bad expert"
+                                           r" options"):
+        CollectConfig.build("aliengo", "stairs:0.13", episodes=1, expert="trot",
+                            expert_options={"stair_gait": {"clearence": 0.15}})
+    assert main(["collect", "--robots", "aliengo", "--terrains", "stairs:0.13", "--episodes",
+                 "1", "--seconds", "0.4", "--expert", "trot", "--out", str(tmp_path / "cli"),
+                 "--workers", "0", "--expert-options", '{"stair_gait": {"clearance": 0.12}}',
+                 "--json"]) == 0
+    extra = json.loads(locodata.open(tmp_path / "cli").episodes["extra"][0].as_py())
+    assert extra["expert_params"]["stair_gait"]["clearance"] == 0.12
+    assert main(["collect", "--robots", "go1", "--terrains", "flat", "--out",
+                 str(tmp_path / "bad"), "--expert-options", "{oops"]) == 1
+    assert "--expert-options is not JSON" in capsys.readouterr().err
