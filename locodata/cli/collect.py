@@ -46,6 +46,12 @@ def collect(
     expert_options: Annotated[str | None, typer.Option(
         help="the expert's options as a JSON object, e.g. '{\"stair_gait\": {\"clearance\":"
              " 0.15}}'")] = None,
+    student: Annotated[str | None, typer.Option(
+        help="student-in-the-loop: a training run that drives while the expert labels every"
+             " state")] = None,
+    beta: Annotated[float, typer.Option(
+        help="with --student: the probability per step that the expert's action is applied")
+                    ] = 1.0,
     as_json: Annotated[bool, typer.Option("--json", help="print the summary as JSON")] = False,
     backend: Annotated[str, typer.Option(
         help="local (--workers processes here) or ray (Ray tasks on a cluster)")] = "local",
@@ -76,7 +82,7 @@ def collect(
         config = CollectConfig.build(robots, terrains, episodes=episodes, seconds=seconds,
                                      expert=expert, seed=seed, noise=noise, pushes=pushes,
                                      successful_only=successful_only, command_vx=command_vx,
-                                     expert_options=options)
+                                     expert_options=options, student=student, beta=beta)
 
     progress = stage_progress(console, "collect")
     bar = None

@@ -185,7 +185,8 @@ def collect(
         started = time.perf_counter()
         session = _ray_session(address, ray_options) if backend == "ray" else None  # first
         writer = DatasetWriter(
-            root, fps=50.0, robots=list(config.robots), features=RECORDED_FEATURES,
+            root, fps=50.0, robots=list(config.robots),
+            features=RECORDED_FEATURES + (["driver"] if config.student else []),
             mode="append" if has_dataset else "create",
             provenance=Provenance(tool="locodata collect", parameters=params,
                                   simulator=simulator_record()),
@@ -251,7 +252,8 @@ def _write(writer, result: EpisodeResult, config: CollectConfig) -> None:
         command=result.command, seed=result.task.seed, perturbation=result.perturbation,
         extra={"task": result.task.index, "episode_number": result.task.number,
                "collect_seed": config.seed, "mean_velocity": result.mean_velocity,
-               "expert_params": result.expert_params},
+               "expert_params": result.expert_params,
+               **({"student": config.student_record} if config.student else {})},
     )
     writer.add_steps(**result.arrays)
     writer.end_episode(success=result.success, termination=result.termination)

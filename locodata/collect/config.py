@@ -23,7 +23,7 @@ from locodata import robots as registry
 from locodata.errors import LocoDataError
 from locodata.experts.base import DEFAULT_DART_NOISE
 from locodata.experts.registry import make_expert
-from locodata.format.files import MANIFEST_NAME
+from locodata.format.files import MANIFEST_NAME, sha256_file
 from locodata.format.manifest import load_manifest
 from locodata.format.models import RobotSpec
 from locodata.format.terrain import TerrainSpec, parse_terrains
@@ -79,6 +79,18 @@ class CollectConfig:
     command_vx: tuple[float, float] = (1.0, 1.0)
     cells: tuple[CellPlan, ...] = ()
     expert_options: str = "{}"  # keyword options of the expert, as canonical JSON
+    #: student-in-the-loop collection: a ``locodata train`` run that drives with probability
+    #: ``1 - beta`` per step while the expert labels every state (None: the expert drives)
+    student: str | None = None
+    beta: float = 1.0
+    student_weights: str | None = None  # sha256 of the student's weights when built
+
+    @property
+    def student_record(self) -> dict[str, Any] | None:
+        """What the dataset records of the student: its run, its weights' sha256 and beta."""
+        if self.student is None:
+            return None
+        return {"run": self.student, "weights_sha256": self.student_weights, "beta": self.beta}
 
     @property
     def options(self) -> dict[str, Any]:
@@ -100,6 +112,8 @@ class CollectConfig:
         successful_only: bool = False,
         command_vx: float | str | Sequence[float] = 1.0,
         expert_options: Mapping[str, Any] | None = None,
+        student: str | os.PathLike | None = None,
+        beta: float = 1.0,
     ) -> CollectConfig:
         """Validate the arguments (robots, terrains, feasibility, experts, models) up front.
 
@@ -133,6 +147,10 @@ class CollectConfig:
         if expert_options is not None and not isinstance(expert_options, Mapping):
             raise CollectError(f"expert options must be a JSON object, got {expert_options!r}")
         options = dict(expert_options or {})
+        if not 0.0 <= float(beta) <= 1.0:
+            raise CollectError(f"beta must be in [0, 1], got {beta}")
+        if student is not None:
+            student = str(_student_run(student))
         cells = []
         for robot in specs:
             build_model(robot, "flat")
@@ -140,6 +158,11 @@ class CollectConfig:
                 terrain = make_terrain(name)
                 check_feasible(terrain, robot)
                 agent = _expert(expert, robot, terrain, options)
+                if student is not None and agent.searches:
+                    raise CollectError(
+                        f"expert '{agent.name}' on {robot.id} × {name} rewinds its episodes to"
+                        " search, so it cannot label the states a student visits; collect"
+                        " that cell with another expert (or without --student)")
                 lo, hi = (agent.followed_command(v) for v in command_range)
                 cells.append(CellPlan(
                     robot=robot.id, terrain=name, expert=agent.name,
@@ -154,6 +177,8 @@ class CollectConfig:
             command_vx=command_range,
             cells=tuple(cells),
             expert_options=canonical_params(options),
+            student=None if student is None else str(student), beta=float(beta),
+            student_weights=None if student is None else _weights_sha256(str(student)),
         )
 
     @classmethod
@@ -176,7 +201,9 @@ class CollectConfig:
                          seed=stored.get("seed", 0), noise=stored.get("noise"),
                          pushes=stored.get("pushes", False),
                          successful_only=stored.get("successful_only", False),
-                         command_vx=vx, expert_options=stored.get("expert_options"))
+                         command_vx=vx, expert_options=stored.get("expert_options"),
+                         student=(stored.get("student") or {}).get("run"),
+                         beta=stored.get("beta", 1.0))
 
     def noise_for(self, terrain: str, robot_id: str | None = None) -> float:
         """The DART noise std of ``robot_id``'s episodes on ``terrain``.
@@ -223,6 +250,9 @@ class CollectConfig:
             "commands": self.by_cell(lambda c: list(c.command)),
             "expert_params": self.by_cell(lambda c: json.loads(c.params)),
             "expert_options": self.options,
+            "student": None if self.student is None else {
+                "run": self.student, "weights_sha256": self.student_weights},
+            "beta": self.beta,
             "simulator": simulator_record().model_dump(mode="json"),
         }
 
@@ -244,6 +274,19 @@ class EpisodeTask:
     number: int
     seed: int
 
+
+
+def _student_run(run: str | os.PathLike) -> Path:
+    """The student's run folder, checked (a one-line error when it is not a training run)."""
+    from locodata.bc.checkpoint import check_run_dir  # noqa: PLC0415 - the bc extra
+
+    return check_run_dir(run).resolve()
+
+
+def _weights_sha256(run: str) -> str:
+    from locodata.bc.checkpoint import WEIGHTS_NAME  # noqa: PLC0415 - the bc extra
+
+    return sha256_file(Path(run) / WEIGHTS_NAME)
 
 
 def _expert(name: str, robot: RobotSpec, terrain: Any, options: dict[str, Any]) -> Any:

@@ -75,12 +75,34 @@ class _Recorder(EpisodeRecorder):
         self.t = mark
 
 
+class _StudentRecorder(_Recorder):
+    """A student-in-the-loop episode: at every step the student policy acts on the state too,
+    and with probability ``1 - beta`` its action is applied instead of the expert's. The label
+    stored is always the expert's action; ``driver`` says who chose the applied one."""
+
+    def __init__(self, env, policy, beta: float, rng: np.random.Generator) -> None:
+        super().__init__(env)
+        self.policy, self.beta, self.rng = policy, beta, rng
+        self.driver = np.zeros(env.max_steps, np.int32)
+
+    def step(self, action: np.ndarray):
+        frame = self.env.last_frame
+        own = self.policy.step({k: frame[FRAME_SLICES[k]] for k in OBS_FEATURES})
+        student = not self.rng.random() < self.beta
+        self.driver[self.t] = int(student)
+        out = super().step(own if student else action)
+        self.actions[self.t - 1] = action  # the label: the expert's action on this state
+        self.policy.record_applied(self.applied[self.t - 1])
+        return out
+
+
 class EpisodeRunner:
     """Runs episodes in one process, keeping one env and expert per robot × terrain."""
 
     def __init__(self, config: CollectConfig) -> None:
         self.config = config
         self._cache: dict[tuple[int, str], tuple[Any, Any]] = {}
+        self._students: dict[int, Any] = {}
 
     def _env_expert(self, task: EpisodeTask):
 
@@ -95,6 +117,14 @@ class EpisodeRunner:
             self._cache[key] = (env, expert)
         return self._cache[key]
 
+    def _student(self, robot_index: int):
+        if robot_index not in self._students:
+            from locodata.bc.deploy.policy import Policy  # noqa: PLC0415 - the bc extra
+
+            self._students[robot_index] = Policy.load(self.config.student,
+                                                      robot=self.config.robots[robot_index])
+        return self._students[robot_index]
+
     def run(self, task: EpisodeTask) -> EpisodeResult:
         """Run one episode and return its arrays (observation at t, action taken at t)."""
         env, expert = self._env_expert(task)
@@ -105,13 +135,21 @@ class EpisodeRunner:
         started = time.perf_counter()
         obs, info = env.reset(seed=task.seed, options={"command": command})
         expert.reset(env.robot, env.terrain, seed=task.seed)
-        recorder = _Recorder(env)
+        if cfg.student is None:
+            recorder = _Recorder(env)
+        else:
+            policy = self._student(task.robot)
+            policy.reset()
+            recorder = _StudentRecorder(env, policy, cfg.beta,
+                                        np.random.default_rng([task.seed, 0xDA66E2]))
         run_expert_episode(env, expert, obs, info["privileged"], recorder)
         t = recorder.t
         arrays = {k: recorder.frames[:t, FRAME_SLICES[k]]
                   for k in (*OBS_FEATURES, *PRIVILEGED_FEATURE_NAMES)}
         arrays["action"] = recorder.actions[:t]
         arrays["action_applied"] = recorder.applied[:t]
+        if cfg.student is not None:
+            arrays["driver"] = recorder.driver[:t]
         return EpisodeResult(
             task=task, robot_id=env.robot.id, terrain=task.terrain, expert=expert.name,
             command=command, arrays=arrays, success=bool(env.success),

@@ -78,6 +78,12 @@ class Expert(ABC):
         """Parameters worth recording with the data (JSON-serialisable)."""
         return {"name": self.name}
 
+    @property
+    def searches(self) -> bool:
+        """Whether this expert rewinds its episodes (:meth:`bind_episode`): such an expert acts
+        only from states it reached itself, so it cannot label the states a student visits."""
+        return False
+
     def bind_episode(self, control: EpisodeControl | None) -> bool:
         """Offered by the runner before an episode (and ``None`` after it): an expert that
         searches inside the episode keeps ``control`` and returns True; it may then set

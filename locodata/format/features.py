@@ -46,6 +46,8 @@ OPTIONAL_FEATURES: dict[str, FeatureSpec] = {
     "foot_pos": _f([12], "m", "foot positions in the world frame (leg-major xyz)", "privileged",
                    [f"{leg}_{a}" for leg in _LEGS for a in _XYZ]),
     "joint_torque": _f([12], "N·m", "applied joint torques", "privileged", _J),
+    "driver": _f([], "", "who chose the applied action: 0 the expert, 1 a student policy",
+                 "info", dtype="int32"),
 }
 
 #: Per-frame bookkeeping columns that every shard holds besides the features.

@@ -229,6 +229,10 @@ class StairsExpert(Expert):
         self._com = s[T.S_COM:T.S_COM + 3]
         self._com_offset = s[T.S_COM_OFFSET:T.S_COM_OFFSET + 3]
 
+    @property
+    def searches(self) -> bool:
+        return bool(self.params.predict and self.params.episode_search)
+
     def bind_episode(self, control: EpisodeControl | None) -> bool:
         p = self.params
         if control is None or not (p.predict and p.episode_search):
