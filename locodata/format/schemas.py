@@ -39,6 +39,11 @@ def schemas() -> dict[str, dict[str, Any]]:
     out = {}
     for name, model in MODELS.items():
         body = model.model_json_schema(mode="validation")
+        if name == "manifest":  # defaults in the models, but every manifest MUST state them
+            body["required"] = ["format", "format_version",
+                                *[r for r in body.get("required", []) if r not in
+                                  ("format", "format_version")]]
+            body["properties"]["format_version"]["pattern"] = r"^[0-9]+\.[0-9]+$"
         out[name] = {
             "$schema": JSON_SCHEMA_DIALECT,
             "$comment": f"locodata format {FORMAT_VERSION}; generated from"
@@ -66,6 +71,13 @@ def write_schemas(directory: str | Path = DEFAULT_DIR) -> list[Path]:
     return written
 
 
+def _parsed(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except ValueError:
+        return None
+
+
 def check_schemas(directory: str | Path = DEFAULT_DIR) -> list[str]:
     """One line per schema file in ``directory`` that is missing or differs from the models."""
     directory = Path(directory)
@@ -74,7 +86,7 @@ def check_schemas(directory: str | Path = DEFAULT_DIR) -> list[str]:
         path = directory / f"{name}.schema.json"
         if not path.exists():
             problems.append(f"{path}: missing")
-        elif path.read_text(encoding="utf-8") != render(schema):
+        elif _parsed(path) != json.loads(render(schema)):  # the content, not its formatting
             problems.append(f"{path}: differs from locodata.format.models")
     return problems
 

@@ -80,3 +80,22 @@ def test_require_names_the_extra_or_the_import_failure(tmp_path, monkeypatch):
     with pytest.raises(BrokenDependencyError, match=r"'locodata_broken_module' is installed but"
                                                     r" failed to import \(AttributeError: no GL\)"):
         require("locodata_broken_module", "sim")
+
+
+def test_the_check_reads_content_not_formatting_and_the_schema_requires_the_version(tmp_path,
+                                                                                   pool):
+    import jsonschema
+
+    schemas.write_schemas(tmp_path)
+    path = tmp_path / "robot.schema.json"
+    path.write_text(json.dumps(json.loads(path.read_text())))  # same content, other layout
+    assert schemas.check_schemas(tmp_path) == []
+    manifest = json.loads((pool / "locodata.json").read_text())
+    for field, bad in (("format_version", "1"), ("format_version", None)):
+        broken = dict(manifest)
+        if bad is None:
+            broken.pop(field)
+        else:
+            broken[field] = bad
+        with pytest.raises(jsonschema.ValidationError):
+            jsonschema.validate(broken, schemas.schemas()["manifest"])
