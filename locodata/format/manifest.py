@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import typing
 import warnings
 from pathlib import Path
@@ -23,6 +24,8 @@ from locodata.format.models import FORMAT_NAME, FORMAT_VERSION, Manifest
 
 MAX_MANIFEST_BYTES = 64 * 1024 * 1024
 SUPPORTED_MAJOR = int(FORMAT_VERSION.split(".")[0])
+#: ``MAJOR.MINOR`` without leading zeros
+_VERSION = re.compile(r"^(0|[1-9][0-9]*)\.(0|[1-9][0-9]*)$")
 
 
 def parse_manifest(data: bytes, where: str) -> Manifest:
@@ -38,13 +41,18 @@ def parse_manifest(data: bytes, where: str) -> Manifest:
     if obj.get("format") != FORMAT_NAME:
         raise FormatError(f"{where}: not a locodata manifest (format={obj.get('format')!r})")
     version = obj.get("format_version")
-    if isinstance(version, str) and version.split(".")[0].isdigit():
-        major = int(version.split(".")[0])
-        if major > SUPPORTED_MAJOR:
-            raise VersionError(
-                f"{where}: format_version {version} is newer than this locodata supports "
-                f"({FORMAT_VERSION}); upgrade locodata (pip install -U locodata)"
-            )
+    if not isinstance(version, str) or not _VERSION.match(version):
+        raise FormatError(f"{where}: format_version {version!r} is not MAJOR.MINOR (e.g."
+                          f" {FORMAT_VERSION!r}); every manifest states its version")
+    major = int(version.split(".")[0])
+    if major > SUPPORTED_MAJOR:
+        raise VersionError(
+            f"{where}: format_version {version} is newer than this locodata supports "
+            f"({FORMAT_VERSION}); upgrade locodata (pip install -U locodata)"
+        )
+    if major < SUPPORTED_MAJOR:
+        raise VersionError(f"{where}: format_version {version} is older than any this locodata"
+                           f" reads ({SUPPORTED_MAJOR}.x)")
     if newer_minor(version):  # a 1.y reader reads any 1.z: fields added later are ignored
         obj = json.loads(data, parse_constant=_no_constant)
         ignored = unknown_fields(obj, Manifest, prune=True)

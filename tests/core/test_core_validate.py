@@ -425,3 +425,16 @@ def test_termination_agrees_with_the_last_frames_flags(bad):
     rewrite_episodes(bad, fall)
     only_error(locodata.validate(bad), "ended by 'fall' (a terminal condition) is flagged"
                                        " truncated")
+
+
+@pytest.mark.parametrize("version", [None, "1", "1.00", "01.0", "1.0.0", "0.9", 1.0])
+def test_format_version_must_be_stated_as_major_minor(bad, version):
+    def edit(m):
+        if version is None:
+            m.pop("format_version")
+        else:
+            m["format_version"] = version
+    rewrite_manifest(bad, edit)
+    with pytest.raises(FormatError, match="format_version"):
+        locodata.open(bad)
+    assert errors(locodata.validate(bad))
