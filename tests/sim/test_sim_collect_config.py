@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from sim_helpers import collect_interrupted
 
 import locodata
 from locodata.cli import main
@@ -35,12 +36,7 @@ def test_resumed_from_rebuilds_the_stored_run(tmp_path, capsys):
     config = CollectConfig.build("go1,b2", "flat", **ARGS)
     out = tmp_path / "pool"
 
-    def stop_after_one(summary, result):
-        if summary.episodes == 1:
-            raise KeyboardInterrupt
-
-    with pytest.raises(KeyboardInterrupt):
-        collect(out, config, workers=0, progress=stop_after_one)
+    collect_interrupted(out, config)
     assert CollectConfig.resumed_from(out) == config
     # the command line resumes it with no robots, terrains or options
     assert main(["collect", "--out", str(out), "--resume", "--workers", "0"]) == 0

@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+from sim_helpers import collect_interrupted
 
 import locodata
 from locodata.cli import main
@@ -111,12 +112,7 @@ def test_resume_keeps_the_student(student, tmp_path):
     config = CollectConfig.build(**{**ARGS, "episodes": 3}, student=student, beta=0.5)
     out = tmp_path / "pool"
 
-    def stop_after_one(summary, result):
-        if summary.episodes == 1:
-            raise KeyboardInterrupt
-
-    with pytest.raises(KeyboardInterrupt):
-        collect(out, config, workers=0, progress=stop_after_one)
+    collect_interrupted(out, config)
     assert CollectConfig.resumed_from(out) == config
     summary = collect(out, CollectConfig.resumed_from(out), workers=0, resume=True)
     assert summary.skipped == 1 and summary.episodes == 2
