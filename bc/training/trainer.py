@@ -36,6 +36,7 @@ from locodata.bc.training.holdout import action_mse, mean_action_mse
 from locodata.bc.training.loss import AdaptiveLoss
 from locodata.bc.training.network import GroqLoco, GroqLocoConfig
 from locodata.dataset.opener import open_dataset
+from locodata.dataset.reader import manifest_sha256
 from locodata.dataset.stats import CONSTANT_STD, compute_stats, layout_normalization
 from locodata.errors import LocoDataError, SelectionError
 from locodata.format.layouts import get_layout
@@ -179,7 +180,8 @@ class Trainer:
             "action_feature": "action", "action_names": self.action_names,
             "dataset": {"uri": str(self.cfg.data), "episodes": int(self.ds.num_episodes),
                         "frames": int(self.ds.num_frames), "robots": robots,
-                        "val_episodes": int(self.val_ds.num_episodes) if self.val_ds else 0},
+                        "val_episodes": int(self.val_ds.num_episodes) if self.val_ds else 0,
+                        "manifest_sha256": manifest_sha256(self.ds)},
         }
 
     def save(self) -> None:

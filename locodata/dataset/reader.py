@@ -417,3 +417,8 @@ def _read_manifest_bytes(fs: Any, manifest_path: str) -> bytes:
     except OSError as exc:
         raise FormatError(f"{manifest_path}: cannot read ({exc.strerror or exc})") from None
 
+
+def manifest_sha256(ds: Dataset) -> str:
+    """The sha256 of the dataset's ``locodata.json`` as it is stored now (what a run or a view
+    records to notice later that the dataset changed)."""
+    return sha256_bytes(ds.fs.cat_file(f"{ds.root}/{MANIFEST_NAME}"))

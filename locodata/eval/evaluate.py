@@ -37,6 +37,7 @@ import numpy as np
 from locodata.collect.workers import worker_pool
 from locodata.compose.settings import PAPER_LABELS, paper_label
 from locodata.dataset.opener import open_dataset
+from locodata.dataset.reader import manifest_sha256
 from locodata.errors import LocoDataError
 from locodata.eval.config import PAPER_ROBOTS, PAPER_TERRAINS, EvalConfig, EvalError
 from locodata.eval.results import CellResult, EvalResults
@@ -337,6 +338,14 @@ def evaluate(
             ds = _open_dataset(uri, "the run's dataset") if uri else None
         if ds is None:
             ds_note = f"the run's dataset ({uri or 'unknown'}) cannot be opened: roles unknown"
+        elif run_cfg["dataset"].get("manifest_sha256") not in (None, manifest_sha256(ds)):
+            if command_from_data:
+                raise EvalError(f"the run's dataset {uri} changed since the run was trained"
+                                " (its manifest differs), so the commands derived from it would"
+                                " not be the run's; pass --setting-from DATASET to evaluate with"
+                                " the data as it is now")
+            ds_note = (f"the run's dataset ({uri}) changed since the run was trained: roles"
+                       " are taken from it as it is now")
     if command_from_data and ds is None:
         raise EvalError("--command-from-data needs --setting-from DATASET (or a run whose"
                         " training dataset can be opened)")

@@ -116,3 +116,28 @@ def test_exported_backends_run_the_same_episodes(tiny_run, tmp_path, monkeypatch
                 want.robot, want.steps, want.termination)
             assert have.mean_velocity == pytest.approx(want.mean_velocity, abs=1e-4)
             assert have.max_base_x == pytest.approx(want.max_base_x, abs=1e-4)
+
+
+def test_a_run_whose_dataset_changed_is_not_evaluated_with_its_new_commands(tmp_path):
+    import torch
+    from tests_eval_helpers import TINY_MODEL, TINY_WINDOW
+
+    from locodata.bc import TrainConfig, train
+    from locodata.dataset.synthetic import make_synthetic_dataset
+    from locodata.eval.config import EvalError
+
+    torch.set_num_threads(1)
+    data = tmp_path / "pool"
+    make_synthetic_dataset(data, robots=["go1"], terrains=["flat"], episodes_per_group=4,
+                           length=(20, 40), seed=1)
+    run = tmp_path / "run"
+    train(TrainConfig(data=str(data), out=str(run), steps=2, batch=4, warmup=1,
+                      window=TINY_WINDOW, model=TINY_MODEL, save_every=2, log_every=1))
+    args = dict(robots="go1", terrains="flat", episodes=1, seconds=0.1, attention="none",
+                workers=0, command_from_data=True)
+    evaluate(run, **args)  # the data as it was trained on
+    make_synthetic_dataset(data, robots=["go1"], terrains=["flat"], episodes_per_group=2,
+                           length=(20, 40), seed=2, mode="append")  # e.g. a DAgger round
+    with pytest.raises(EvalError, match="changed since the run was trained"):
+        evaluate(run, **args)
+    assert evaluate(run, **args, setting_from=data).cell("go1", "flat").episodes
