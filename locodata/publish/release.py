@@ -39,7 +39,7 @@ from typing import Any
 import pyarrow.parquet as pq
 
 from locodata.dataset.opener import open_dataset
-from locodata.dataset.reader import Dataset
+from locodata.dataset.reader import Dataset, manifest_sha256
 from locodata.dataset.remote import fetch_verified, locator_of, prefetch
 from locodata.dataset.validate import validate
 from locodata.dataset.writer import DatasetWriter
@@ -162,7 +162,7 @@ def materialize(ds: Any, out: Path) -> Manifest:
     """
 
     m = ds.manifest
-    source_sha = sha256_bytes(ds.fs.cat_file(f"{ds.root}/{MANIFEST_NAME}"))
+    source_sha = manifest_sha256(ds)
     provenance = Provenance(
         sources=[SourceRef(uri=ds.uri, manifest_sha256=source_sha)],
         tool="locodata publish (materialised)",

@@ -165,10 +165,10 @@ def bad_arrows(modules: dict[str, Module]) -> list[str]:
     return out
 
 
-def reexports(root: Path | None = None) -> list[str]:
+def reexports(modules: dict[str, Module] | None = None) -> list[str]:
     """``from M import name`` in library code where M (not a package's ``__init__``) does not
     define ``name`` but imports it: one name reachable at two addresses."""
-    modules = build()
+    modules = modules if modules is not None else build()
     defined: dict[str, set[str]] = {}
     imported: dict[str, set[str]] = {}
     for mod in modules.values():
@@ -230,7 +230,7 @@ def summary(modules: dict[str, Module]) -> dict[str, object]:
         "modules_per_wing": dict(sorted(Counter(wing_of(m) for m in modules).items())),
         "circles": len(circles(modules)),
         "bad_arrows": len(bad_arrows(modules)),
-        "reexports": len(reexports()),
+        "reexports": len(reexports(modules)),
         "in_function_imports": sum(m.inner for m in modules.values()),
         "longest_function": f"{longest[2]}.{longest[1]} ({longest[0]} lines)",
         "longest_module": max((m.lines, m.name) for m in modules.values()),
@@ -248,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
         print("circle:", " <-> ".join(scc))
     for arrow in bad_arrows(modules):
         print("arrow:", arrow)
-    for line in reexports():
+    for line in reexports(modules):
         print("re-export:", line)
     if args.dot:
         Path(args.dot).write_text(dot(modules))

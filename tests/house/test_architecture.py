@@ -26,8 +26,8 @@ def test_arrows_point_down_and_the_core_imports_no_wing_around_it(modules):
     assert bad_arrows(modules) == []
 
 
-def test_one_address_per_name():
-    assert reexports() == []
+def test_one_address_per_name(modules):
+    assert reexports(modules) == []
 
 
 def test_every_wing_is_known(modules):
