@@ -32,7 +32,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from locodata.errors import FormatError, LocoDataError, require
+from locodata.format.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
 from locodata.format.files import sha256_file
+from locodata.format.layouts import Layout
+from locodata.format.models import FeatureSpec, ScanGrid
 
 if TYPE_CHECKING:
     import torch
@@ -180,6 +183,27 @@ def weights_digest(run: str | os.PathLike) -> str:
     """SHA-256 of ``RUN/model.safetensors`` (stored in exports to detect stale ones)."""
 
     return sha256_file(Path(run) / WEIGHTS_NAME)
+
+
+def input_features(cfg: dict[str, Any]) -> dict[str, FeatureSpec]:
+    """The specs of the stored features a run's layout reads, as it was trained on them (its
+    config's ``features``; runs written before it was recorded: the format's standard tables).
+
+    Example:
+        >>> input_features({})["joint_pos"].width
+        12
+    """
+    table = {**REQUIRED_FEATURES, **OPTIONAL_FEATURES}
+    table.update({name: FeatureSpec(**spec) for name, spec in cfg.get("features", {}).items()})
+    return table
+
+
+def scan_grid(run: str | os.PathLike) -> ScanGrid | None:
+    """The height-scan grid a run's policy reads (None when its layout has no scan)."""
+    cfg = read_json(check_run_dir(run) / CONFIG_NAME)
+    if "height_scan" not in Layout.from_dict(cfg["layout"]).features:
+        return None
+    return input_features(cfg)["height_scan"].grid
 
 
 def load_model(run: str | os.PathLike):

@@ -35,7 +35,6 @@ from locodata import robots
 from locodata.bc import checkpoint as ck
 from locodata.bc.deploy.export import OnnxRunner, check_export_current
 from locodata.errors import LocoDataError, require
-from locodata.format.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
 from locodata.format.layouts import Layout
 from locodata.format.models import RobotSpec
 from locodata.format.observation import ObservationBuilder
@@ -56,6 +55,8 @@ class Policy:
         self.run, self.config, self.backend = run, cfg, backend
         self._runner, self._builder = runner, builder
         self.layout: Layout = builder.layout
+        #: width of each layout term (a height scan's as the run was trained on it)
+        self.term_widths: list[int] = list(builder.widths)
         self.obs_names: list[str] = list(cfg.get("obs_names", []))
         self.action_names: list[str] = list(cfg["action_names"])
         self.obs_dim, self.action_dim = builder.dim, len(self.action_names)
@@ -195,8 +196,7 @@ def _robot(robot: str | RobotSpec | None) -> RobotSpec | None:
 
 
 def _term_widths(layout: Layout, cfg: dict[str, Any]) -> list[int]:
-
-    widths = layout.widths({**REQUIRED_FEATURES, **OPTIONAL_FEATURES})
+    widths = layout.widths(ck.input_features(cfg))
     if sum(widths) != cfg["model"]["obs_dim"]:
         raise LocoDataError(f"layout '{layout.name}' is {sum(widths)} wide but the model takes"
                             f" {cfg['model']['obs_dim']}")

@@ -18,11 +18,11 @@ SAMPLINGS = ("episodes", "windows")
 
 #: options a resumed run takes from the stored run unless given anew
 RESUMABLE = ("batch", "window", "tbptt", "warmup", "lr", "lr_schedule", "lr_final", "sampling",
-             "burn_in", "seed", "layout", "val_fraction", "robot", "terrain", "skill",
-             "save_every", "log_every", "model", "success", "robot_encoding")
+             "burn_in", "oversample_level_changes", "seed", "layout", "val_fraction", "robot",
+             "terrain", "skill", "save_every", "log_every", "model", "success", "robot_encoding")
 # changing these on --resume would make the run something else
 FIXED_ON_RESUME = ("data", "batch", "window", "tbptt", "warmup", "lr", "lr_schedule", "lr_final",
-                   "sampling", "burn_in", "seed", "layout",
+                   "sampling", "burn_in", "oversample_level_changes", "seed", "layout",
                    "robot_encoding", "delta", "model", "robot", "terrain", "skill", "success",
                    "val_fraction", "world_size")
 
@@ -54,6 +54,9 @@ class TrainConfig:
             empty state). One process only.
         burn_in: frames before each window's trained part (default ``window``; a multiple of
             ``tbptt``).
+        oversample_level_changes: window sampling: draw windows in which a foot changes level
+            (crosses a riser) this many times as often (1: plain; needs ``foot_ground_height``;
+            :mod:`locodata.bc.training.oversampling`).
         seed: sampling and initialisation seed.
         layout: observation layout name.
         robot_encoding: append the robot encoding (appendix-B ablation; layout ``groq57_robot``).
@@ -83,6 +86,7 @@ class TrainConfig:
     lr_final: float = 1e-5
     sampling: str = "episodes"
     burn_in: int | None = None
+    oversample_level_changes: float = 1.0
     seed: int = 0
     layout: str = "groq57"
     robot_encoding: bool = False
@@ -123,6 +127,11 @@ class TrainConfig:
             if self.world_size > 1:
                 raise LocoDataError("train config: window sampling runs on one process"
                                     " (world_size 1)")
+        if not self.oversample_level_changes >= 1.0:
+            raise LocoDataError("train config: oversample_level_changes must be >= 1")
+        if self.oversample_level_changes > 1.0 and self.sampling != "windows":
+            raise LocoDataError("train config: oversample_level_changes needs"
+                                " sampling='windows'")
         if not 0.0 <= self.val_fraction < 1.0:
             raise LocoDataError("train config: val_fraction must be in [0, 1)")
         if self.robot_encoding and self.layout == "groq57":

@@ -103,17 +103,21 @@ def _accumulate(res: EpochResult, loss_fn: AdaptiveLoss, pred: Tensor, target: T
 
 
 def sample_windows(loader: Any, rng: np.random.Generator, *, windows: int, burn_in: int,
-                   tbptt: int) -> Any:
+                   tbptt: int, weights: Any = None) -> Any:
     """``windows`` loader windows of ``burn_in + tbptt`` frames for window sampling.
 
     The trained part (the last ``tbptt`` frames) starts at a uniformly drawn frame of a
-    uniformly drawn episode; a start inside the first ``burn_in`` frames is rounded down to a
-    multiple of ``tbptt``, so the episode's frame 0 falls on a chunk boundary of the burn-in
-    (frames before it are masked padding).
+    uniformly drawn episode (or as ``weights``, a
+    :class:`~locodata.bc.training.oversampling.WindowWeights`, draws them); a start inside the
+    first ``burn_in`` frames is rounded down to a multiple of ``tbptt``, so the episode's frame
+    0 falls on a chunk boundary of the burn-in (frames before it are masked padding).
     """
-    rows = rng.integers(0, len(loader.lengths), windows)
-    highs = np.maximum(loader.lengths[rows] - tbptt + 1, 1)
-    trained = rng.integers(0, highs).astype(np.int64)
+    if weights is None:
+        rows = rng.integers(0, len(loader.lengths), windows)
+        highs = np.maximum(loader.lengths[rows] - tbptt + 1, 1)
+        trained = rng.integers(0, highs).astype(np.int64)
+    else:
+        rows, trained = weights.draw(rng, windows)
     early = trained < burn_in
     trained[early] = trained[early] // tbptt * tbptt
     return loader.windows_batch(rows, trained - burn_in, burn_in + tbptt)

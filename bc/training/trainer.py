@@ -35,6 +35,7 @@ from locodata.bc.training.epoch import EpochBatch, sample_windows, train_on_batc
 from locodata.bc.training.holdout import action_mse, mean_action_mse
 from locodata.bc.training.loss import AdaptiveLoss
 from locodata.bc.training.network import GroqLoco, GroqLocoConfig
+from locodata.bc.training.oversampling import WindowWeights
 from locodata.dataset.opener import open_dataset
 from locodata.dataset.reader import manifest_sha256
 from locodata.dataset.stats import CONSTANT_STD, compute_stats, layout_normalization
@@ -106,6 +107,8 @@ class Trainer:
         self.loader = dd.rank_loader(ds, layout=self.layout, stats=self.stats, batch=cfg.batch,
                                      seed=cfg.seed, rank=cfg.rank, world_size=cfg.world_size)
         self.ds = ds
+        self.window_weights = (WindowWeights(ds, cfg.oversample_level_changes, cfg.tbptt)
+                               if cfg.oversample_level_changes > 1.0 else None)
         norm = layout_normalization(self.layout, self.stats)
         self.obs_mean = np.concatenate([norm[t.label][0] for t in self.layout.terms])
         self.obs_std = np.concatenate([norm[t.label][1] for t in self.layout.terms])
@@ -177,6 +180,8 @@ class Trainer:
             "format": ck.RUN_FORMAT, "version": ck.RUN_VERSION,
             "model": self.model_config.to_dict(), "train": self.cfg.to_dict(),
             "layout": self.layout.to_dict(), "obs_names": self.obs_names,
+            "features": {name: self.ds.features[name].model_dump(mode="json", exclude_none=True)
+                         for name in self.layout.features},
             "action_feature": "action", "action_names": self.action_names,
             "dataset": {"uri": str(self.cfg.data), "episodes": int(self.ds.num_episodes),
                         "frames": int(self.ds.num_frames), "robots": robots,
@@ -265,7 +270,7 @@ class Trainer:
                 raise LocoDataError("train_epoch(batch=...) replays episode batches; this run"
                                     " samples windows")
             windows = sample_windows(self.loader, rng, windows=cfg.batch, burn_in=cfg.burn_in,
-                                     tbptt=cfg.tbptt)
+                                     tbptt=cfg.tbptt, weights=self.window_weights)
             res = train_on_windows(self.model, self.loss_fn, self.opt,
                                    dd.batch_to(EpochBatch.from_loader(windows), self.device),
                                    burn_in=cfg.burn_in, tbptt=cfg.tbptt)

@@ -52,6 +52,12 @@ def collect(
     beta: Annotated[float, typer.Option(
         help="with --student: the probability per step that the expert's action is applied")
                     ] = 1.0,
+    height_scan: Annotated[bool, typer.Option(
+        "--height-scan", help="record a height_scan feature (terrain heights around the robot;"
+        " default grid 1.6 m x 1.0 m at 10 cm)")] = False,
+    scan_grid: Annotated[str | None, typer.Option(
+        help="with --height-scan: the grid as JSON, e.g. '{\"x_min\": -0.3, \"x_max\": 0.9,"
+             " \"y_min\": -0.2, \"y_max\": 0.2, \"spacing\": 0.1}'")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print the summary as JSON")] = False,
     backend: Annotated[str, typer.Option(
         help="local (--workers processes here) or ray (Ray tasks on a cluster)")] = "local",
@@ -74,6 +80,12 @@ def collect(
             options = json.loads(expert_options)
         except ValueError as exc:
             raise CollectError(f"--expert-options is not JSON ({exc})") from None
+    grid: bool | dict | None = height_scan or None
+    if scan_grid is not None:
+        try:
+            grid = json.loads(scan_grid)
+        except ValueError as exc:
+            raise CollectError(f"--scan-grid is not JSON ({exc})") from None
     if robots is None and terrains is None and resume:
         config = CollectConfig.resumed_from(out)
     elif robots is None or terrains is None:
@@ -82,7 +94,8 @@ def collect(
         config = CollectConfig.build(robots, terrains, episodes=episodes, seconds=seconds,
                                      expert=expert, seed=seed, noise=noise, pushes=pushes,
                                      successful_only=successful_only, command_vx=command_vx,
-                                     expert_options=options, student=student, beta=beta)
+                                     expert_options=options, student=student, beta=beta,
+                                     height_scan=grid)
 
     progress = stage_progress(console, "collect")
     bar = None

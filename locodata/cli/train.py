@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -12,6 +13,7 @@ from rich.table import Table
 from locodata.cli.app import app
 from locodata.cli.core import emit_json
 from locodata.cli.progress import stage_progress
+from locodata.errors import LocoDataError
 
 console = Console(stderr=True)
 
@@ -94,6 +96,12 @@ def train(
              " [episodes]")] = None,
     burn_in: Annotated[int | None, typer.Option(
         help="windows: frames run without gradient before the trained ones [--window]")] = None,
+    oversample_level_changes: Annotated[float | None, typer.Option(
+        help="windows: draw windows where a foot changes level (crosses a riser) this many times"
+             " as often [1]")] = None,
+    model: Annotated[str | None, typer.Option(
+        help="model sizes as JSON, e.g. '{\"emb_dim\": 32, \"gru_hidden\": 32,"
+             " \"mlp_hidden\": 128}' [the paper's]")] = None,
     seed: Annotated[int | None, typer.Option(help="seed [0]")] = None,
     robot_encoding: Annotated[bool, typer.Option(
         "--robot-encoding", help="append the robot encoding (appendix-B ablation)")] = False,
@@ -130,7 +138,8 @@ def train(
     given = {k: v for k, v in {
         "batch": batch, "window": window, "tbptt": tbptt, "warmup": warmup, "lr": lr,
         "lr_schedule": lr_schedule, "lr_final": lr_final, "sampling": sampling,
-        "burn_in": burn_in,
+        "burn_in": burn_in, "oversample_level_changes": oversample_level_changes,
+        "model": _model_overrides(model),
         "seed": seed, "layout": layout, "robot": robot, "terrain": terrain, "skill": skill,
         "val_fraction": val_fraction, "save_every": save_every, "log_every": log_every,
     }.items() if v is not None}
@@ -187,3 +196,16 @@ def export(
         from locodata.bc.deploy.native import export_native
 
         typer.echo(f"wrote {export_native(run, output)} (checked against torch)")
+
+
+def _model_overrides(text: str | None) -> dict | None:
+    """``--model``'s JSON object (None when not given)."""
+    if text is None:
+        return None
+    try:
+        value = json.loads(text)
+    except ValueError as exc:
+        raise LocoDataError(f"--model is not JSON ({exc})") from None
+    if not isinstance(value, dict):
+        raise LocoDataError(f"--model must be a JSON object, got {text!r}")
+    return value

@@ -47,14 +47,29 @@ from locodata.collect.summary import (
 )
 from locodata.dataset.opener import open_dataset
 from locodata.dataset.writer import DatasetWriter
-from locodata.format.features import PRIVILEGED_FEATURE_NAMES
+from locodata.format.features import (
+    OPTIONAL_FEATURES,
+    PRIVILEGED_FEATURE_NAMES,
+    height_scan_feature,
+)
 from locodata.format.files import MANIFEST_NAME
-from locodata.format.models import Provenance, RobotSpec
+from locodata.format.models import FeatureSpec, Provenance, RobotSpec
 from locodata.format.terrain import TerrainSpec
 from locodata.sim.robot_model import simulator_record
 
 BACKENDS = ("local", "ray")
 RECORDED_FEATURES = ["action_applied", *PRIVILEGED_FEATURE_NAMES]
+
+
+def recorded_features(config: CollectConfig) -> dict[str, FeatureSpec]:
+    """The optional features a run records: applied actions and privileged signals always,
+    ``driver`` with a student, ``height_scan`` (on the run's grid) when asked for."""
+    out = {name: OPTIONAL_FEATURES[name] for name in RECORDED_FEATURES}
+    if config.student:
+        out["driver"] = OPTIONAL_FEATURES["driver"]
+    if config.scan_grid is not None:
+        out["height_scan"] = height_scan_feature(config.scan_grid)
+    return out
 
 
 def _done_tasks(out: Path, config: CollectConfig) -> int:
@@ -186,7 +201,7 @@ def collect(
         session = _ray_session(address, ray_options) if backend == "ray" else None  # first
         writer = DatasetWriter(
             root, fps=50.0, robots=list(config.robots),
-            features=RECORDED_FEATURES + (["driver"] if config.student else []),
+            features=recorded_features(config),
             mode="append" if has_dataset else "create",
             provenance=Provenance(tool="locodata collect", parameters=params,
                                   simulator=simulator_record()),

@@ -23,9 +23,10 @@ from locodata import robots as registry
 from locodata.errors import LocoDataError
 from locodata.experts.base import DEFAULT_DART_NOISE
 from locodata.experts.registry import make_expert
+from locodata.format.features import DEFAULT_SCAN_GRID
 from locodata.format.files import MANIFEST_NAME, sha256_file
 from locodata.format.manifest import load_manifest
-from locodata.format.models import RobotSpec
+from locodata.format.models import RobotSpec, ScanGrid
 from locodata.format.terrain import TerrainSpec, parse_terrains
 from locodata.sim.robot_model import build_model, simulator_record
 from locodata.sim.terrains import check_feasible, make_terrain
@@ -84,6 +85,8 @@ class CollectConfig:
     student: str | None = None
     beta: float = 1.0
     student_weights: str | None = None  # sha256 of the student's weights when built
+    #: the height scan every frame records (canonical JSON of a ScanGrid; None: no scan)
+    height_scan: str | None = None
 
     @property
     def student_record(self) -> dict[str, Any] | None:
@@ -91,6 +94,11 @@ class CollectConfig:
         if self.student is None:
             return None
         return {"run": self.student, "weights_sha256": self.student_weights, "beta": self.beta}
+
+    @property
+    def scan_grid(self) -> ScanGrid | None:
+        """The grid of the ``height_scan`` feature this run records (None: none)."""
+        return None if self.height_scan is None else ScanGrid(**json.loads(self.height_scan))
 
     @property
     def options(self) -> dict[str, Any]:
@@ -114,12 +122,15 @@ class CollectConfig:
         expert_options: Mapping[str, Any] | None = None,
         student: str | os.PathLike | None = None,
         beta: float = 1.0,
+        height_scan: bool | ScanGrid | Mapping[str, Any] | None = None,
     ) -> CollectConfig:
         """Validate the arguments (robots, terrains, feasibility, experts, models) up front.
 
         ``noise=None`` resolves per robot and terrain to the ``default_noise`` of the expert that
         runs there (``auto``: the one it picks for that robot and terrain); a number applies to
-        every task.
+        every task. ``height_scan`` records a ``height_scan`` feature in every frame: True for
+        the default grid (:data:`~locodata.format.features.DEFAULT_SCAN_GRID`), or a ScanGrid
+        (or its fields as a dict).
 
         Raises:
             LocoDataError: one line naming what is wrong; nothing has been written.
@@ -151,6 +162,7 @@ class CollectConfig:
             raise CollectError(f"beta must be in [0, 1], got {beta}")
         if student is not None:
             student = str(_student_run(student))
+        grid = _scan_grid(height_scan)
         cells = []
         for robot in specs:
             build_model(robot, "flat")
@@ -179,6 +191,7 @@ class CollectConfig:
             expert_options=canonical_params(options),
             student=None if student is None else str(student), beta=float(beta),
             student_weights=None if student is None else _weights_sha256(str(student)),
+            height_scan=None if grid is None else canonical_params(grid.model_dump()),
         )
 
     @classmethod
@@ -203,7 +216,7 @@ class CollectConfig:
                          successful_only=stored.get("successful_only", False),
                          command_vx=vx, expert_options=stored.get("expert_options"),
                          student=(stored.get("student") or {}).get("run"),
-                         beta=stored.get("beta", 1.0))
+                         beta=stored.get("beta", 1.0), height_scan=stored.get("height_scan"))
 
     def noise_for(self, terrain: str, robot_id: str | None = None) -> float:
         """The DART noise std of ``robot_id``'s episodes on ``terrain``.
@@ -253,6 +266,7 @@ class CollectConfig:
             "student": None if self.student is None else {
                 "run": self.student, "weights_sha256": self.student_weights},
             "beta": self.beta,
+            "height_scan": None if self.height_scan is None else json.loads(self.height_scan),
             "simulator": simulator_record().model_dump(mode="json"),
         }
 
@@ -274,6 +288,19 @@ class EpisodeTask:
     number: int
     seed: int
 
+
+
+def _scan_grid(height_scan: bool | ScanGrid | Mapping[str, Any] | None) -> ScanGrid | None:
+    if height_scan is None or height_scan is False:
+        return None
+    if height_scan is True:
+        return DEFAULT_SCAN_GRID
+    if isinstance(height_scan, ScanGrid):
+        return height_scan
+    try:
+        return ScanGrid(**height_scan)
+    except (TypeError, ValueError) as exc:
+        raise CollectError(f"height scan grid {height_scan!r}: {exc}") from None
 
 
 def _student_run(run: str | os.PathLike) -> Path:

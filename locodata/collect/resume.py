@@ -52,6 +52,7 @@ def stored_as_today(stored: dict[str, Any], config: Any,
     out.setdefault("expert_options", {})  # before expert options: none could be given
     out.setdefault("student", None)  # before student-in-the-loop collection: the expert drove
     out.setdefault("beta", 1.0)
+    out.setdefault("height_scan", None)  # before height scans: none was recorded
     if "experts" not in out:  # before ``auto`` chose per robot: per terrain alone
         out["experts"] = _terrain_only_experts(out, config)
     if "expert_modes" not in out:  # before modes: the trot's stairs mode on stairs only

@@ -57,11 +57,13 @@ class _Recorder(EpisodeRecorder):
         self.frames = np.empty((n, FRAME_WIDTH), np.float32)
         self.actions = np.empty((n, 12), np.float32)
         self.applied = np.empty((n, 12), np.float32)
+        self.scans = np.empty((n, env.last_scan.shape[0]), np.float32)
         self.t = 0
 
     def step(self, action: np.ndarray):
         t = self.t
         self.frames[t] = self.env.last_frame
+        self.scans[t] = self.env.last_scan
         self.actions[t] = action
         obs, _, terminated, truncated, info = self.env.step(action)
         self.applied[t] = info["action_applied"]
@@ -87,7 +89,10 @@ class _StudentRecorder(_Recorder):
 
     def step(self, action: np.ndarray):
         frame = self.env.last_frame
-        own = self.policy.step({k: frame[FRAME_SLICES[k]] for k in OBS_FEATURES})
+        signals = {k: frame[FRAME_SLICES[k]] for k in OBS_FEATURES}
+        if self.env.scanner is not None:
+            signals["height_scan"] = self.env.last_scan
+        own = self.policy.step(signals)
         student = not self.rng.random() < self.beta
         self.driver[self.t] = int(student)
         out = super().step(own if student else action)
@@ -112,7 +117,8 @@ class EpisodeRunner:
             robot = cfg.robots[task.robot]
             env = LocoEnv(robot, task.terrain, command=(cfg.command_vx[0], 0.0, 0.0),
                           episode_seconds=cfg.seconds,
-                          action_noise=cfg.noise_for(task.terrain, robot.id), pushes=cfg.pushes)
+                          action_noise=cfg.noise_for(task.terrain, robot.id), pushes=cfg.pushes,
+                          height_scan=cfg.scan_grid)
             expert = make_expert(cfg.expert, robot, env.terrain, **cfg.options)
             self._cache[key] = (env, expert)
         return self._cache[key]
@@ -150,6 +156,8 @@ class EpisodeRunner:
         arrays["action_applied"] = recorder.applied[:t]
         if cfg.student is not None:
             arrays["driver"] = recorder.driver[:t]
+        if env.scanner is not None:
+            arrays["height_scan"] = recorder.scans[:t]
         return EpisodeResult(
             task=task, robot_id=env.robot.id, terrain=task.terrain, expert=expert.name,
             command=command, arrays=arrays, success=bool(env.success),

@@ -45,6 +45,7 @@ from locodata.format.files import (
 )
 from locodata.format.manifest import load_manifest
 from locodata.format.models import (
+    FORMAT_VERSION,
     Counts,
     FeatureSpec,
     FileInfo,
@@ -257,7 +258,8 @@ def compact(root: Path, shard_size_bytes: int) -> Manifest:
             r["shard"] = int(shard_col[pos])
             r["row_offset"] = int(offset_col[pos])
         merged = merged.replace_schema_metadata(
-            {SHARD_EPISODES_KEY: json.dumps(meta_rows).encode(), b"locodata.format_version": b"1.0"}
+            {SHARD_EPISODES_KEY: json.dumps(meta_rows).encode(),
+             b"locodata.format_version": FORMAT_VERSION.encode()}
         )
         rel = f"{DATA_DIR}/shard-{next_number:05d}.parquet"
         next_number += 1

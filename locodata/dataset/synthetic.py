@@ -19,7 +19,8 @@ import numpy as np
 from locodata import robots as registry
 from locodata.dataset.opener import open_dataset
 from locodata.dataset.writer import DatasetWriter
-from locodata.format.models import RobotSpec
+from locodata.format.features import DEFAULT_SCAN_GRID, OPTIONAL_FEATURES, height_scan_feature
+from locodata.format.models import RobotSpec, ScanGrid
 from locodata.format.terrain import TerrainSpec
 
 
@@ -31,8 +32,11 @@ def synthetic_episode(
     *,
     fps: float = 50.0,
     privileged: bool = False,
+    height_scan: ScanGrid | None = None,
 ) -> dict[str, np.ndarray]:
-    """One synthetic episode's arrays (every required feature, optionally privileged ones)."""
+    """One synthetic episode's arrays (every required feature, optionally privileged ones and
+    a ``height_scan`` on ``height_scan``'s grid: level ground, or on stairs risers every 0.3 m
+    from x = 1 m)."""
     t = np.arange(length) / fps
     vx = float(rng.uniform(0.3, 1.0))
     cmd = np.tile(np.array([vx, 0.0, 0.0], np.float32), (length, 1))
@@ -74,6 +78,14 @@ def synthetic_episode(
         out["base_quat"] = np.tile(np.array([1, 0, 0, 0], np.float32), (length, 1))
         out["foot_contact"] = (np.sin(ph) < 0).astype(np.float32)
         out["action_applied"] = action + rng.normal(0, 0.2, action.shape).astype(np.float32)
+    if height_scan is not None:
+        x = np.cumsum(np.full(length, vx / fps))
+        px = np.asarray([p[0] for p in height_scan.points()])
+        ground = np.zeros((length, px.size))
+        if stair:
+            rise = float(terrain.params.get("step_height", 0.13))
+            ground = rise * np.clip(np.floor((x[:, None] + px[None] - 1.0) / 0.3) + 1.0, 0, None)
+        out["height_scan"] = (ground - spec.nominal_height).astype(np.float32)
     return out
 
 
@@ -91,14 +103,19 @@ def make_synthetic_dataset(
     mode: str = "overwrite",
     shard_size_mb: float = 100.0,
     commit_every: int = 16,
+    height_scan: bool | ScanGrid = False,
 ):
-    """Write a synthetic multi-robot dataset and return it opened."""
-
+    """Write a synthetic multi-robot dataset and return it opened (``height_scan``: True for
+    the default grid, or a ScanGrid)."""
     specs = [r if isinstance(r, RobotSpec) else registry.get(r) for r in robots]
     rng = np.random.default_rng(seed)
-    feats = ["base_lin_vel", "base_pos", "base_quat", "foot_contact", "action_applied"]
+    names = ["base_lin_vel", "base_pos", "base_quat", "foot_contact", "action_applied"]
+    feats = {n: OPTIONAL_FEATURES[n] for n in (names if privileged else [])}
+    grid = DEFAULT_SCAN_GRID if height_scan is True else (height_scan or None)
+    if grid is not None:
+        feats["height_scan"] = height_scan_feature(grid)
     with DatasetWriter(
-        path, fps=fps, robots=specs, features=feats if privileged else None, mode=mode,
+        path, fps=fps, robots=specs, features=feats or None, mode=mode,
         shard_size_mb=shard_size_mb, commit_every=commit_every, name="synthetic",
         description="synthetic locodata dataset (not physics)",
     ) as w:
@@ -108,7 +125,7 @@ def make_synthetic_dataset(
                 for _ in range(episodes_per_group):
                     L = length if isinstance(length, int) else int(rng.integers(*length))
                     arrays = synthetic_episode(spec, terrain, L, rng, fps=fps,
-                                               privileged=privileged)
+                                               privileged=privileged, height_scan=grid)
                     w.begin_episode(
                         robot_id=spec.id, terrain=terrain, expert="synthetic",
                         command=arrays["command"][0], seed=int(rng.integers(2**31)),

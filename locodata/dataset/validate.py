@@ -23,7 +23,7 @@ from locodata.dataset.stats import compute_stats
 from locodata.dataset.writer import TERMINAL_REASONS
 from locodata.errors import LocoDataError
 from locodata.format.episodes import load_episodes, read_episodes_table
-from locodata.format.features import FRAME_COLUMNS, OPTIONAL_FEATURES, REQUIRED_FEATURES
+from locodata.format.features import FRAME_COLUMNS, REQUIRED_FEATURES, standard_mismatch
 from locodata.format.files import DATA_DIR, MANIFEST_NAME, check_relative, sha256_bytes, split_uri
 from locodata.format.manifest import newer_minor, parse_manifest, unknown_fields
 from locodata.format.models import FORMAT_VERSION, Manifest
@@ -140,19 +140,13 @@ def _check_manifest(rep: _Report, manifest: Manifest) -> None:
     for name in REQUIRED_FEATURES:
         if name not in manifest.features:
             rep.error(MANIFEST_NAME, f"required feature '{name}' is missing from the feature table")
-    standard = {**REQUIRED_FEATURES, **OPTIONAL_FEATURES}
     for name, have in manifest.features.items():
         if name in FRAME_COLUMNS:
             rep.error(MANIFEST_NAME, f"feature name '{name}' is reserved for a frame column")
-        want = standard.get(name)
         kind = "required" if name in REQUIRED_FEATURES else "standard"
-        if want is not None and (have.dtype, have.shape) != (want.dtype, want.shape):
-            rep.error(MANIFEST_NAME, f"{kind} feature '{name}' is {have.dtype}{have.shape},"
-                      f" the format says {want.dtype}{want.shape}", column=name)
-        elif want is not None and (have.unit, have.kind) != (want.unit, want.kind):
-            rep.error(MANIFEST_NAME, f"{kind} feature '{name}' has unit {have.unit!r} and kind"
-                      f" {have.kind!r}, the format says {want.unit!r} and {want.kind!r}",
-                      column=name)
+        problem = standard_mismatch(name, have)
+        if problem is not None:
+            rep.error(MANIFEST_NAME, f"{kind} feature '{name}' {problem}", column=name)
         if have.names is not None and len(have.names) != have.width:
             rep.error(MANIFEST_NAME, f"feature '{name}' has {len(have.names)} names for"
                       f" {have.width} values", column=name)

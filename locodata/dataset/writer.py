@@ -57,6 +57,7 @@ from locodata.format.features import FRAME_COLUMNS, feature_table
 from locodata.format.files import DATA_DIR, MANIFEST_NAME, atomic_write_bytes, sha256_bytes
 from locodata.format.manifest import check_appendable
 from locodata.format.models import (
+    FORMAT_VERSION,
     FeatureSpec,
     Manifest,
     Provenance,
@@ -424,7 +425,8 @@ class DatasetWriter:
         columns = [numpy_to_arrow(np.concatenate(arrays[k]), specs[k]) for k in self._schema.names]
         meta_rows = episode_rows_to_table(rows).to_pylist()
         table = pa.Table.from_arrays(columns, schema=self._schema).replace_schema_metadata(
-            {SHARD_EPISODES_KEY: json.dumps(meta_rows).encode(), b"locodata.format_version": b"1.0"}
+            {SHARD_EPISODES_KEY: json.dumps(meta_rows).encode(),
+             b"locodata.format_version": FORMAT_VERSION.encode()}
         )
         rel = f"{DATA_DIR}/shard-{number:05d}.parquet"
         data = parquet_bytes(table)

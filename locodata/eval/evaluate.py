@@ -64,7 +64,7 @@ MAX_SECONDS = 120.0
 #: Signals a layout may read that LocoEnv provides (observation, privileged, own actions).
 ENV_SIGNALS = ("joint_pos", "joint_vel", "projected_gravity", "base_ang_vel", "command",
                "base_lin_vel", "base_pos", "base_quat", "foot_contact", "foot_ground_height",
-               "foot_pos", "joint_torque", "action")
+               "foot_pos", "joint_torque", "action", "height_scan")
 
 ProgressFn = Callable[[int, int, JobResult], None]
 

@@ -27,7 +27,6 @@ from locodata.dataset.stats import normalize_observation
 from locodata.eval.results import EpisodeRecord, Trace
 from locodata.experts.episode_control import EpisodeRecorder, run_expert_episode
 from locodata.experts.registry import make_expert
-from locodata.format.features import OPTIONAL_FEATURES, REQUIRED_FEATURES
 from locodata.format.models import RobotSpec
 from locodata.format.observation import ObservationBuilder
 from locodata.sim.env import LocoEnv
@@ -179,6 +178,7 @@ class JobRunner:
         self.config = config
         self._envs: dict[tuple[int, str, float, tuple[float, ...]], list[Any]] = {}
         self._model: Any = None
+        self._grid: tuple[Any] | None = None
 
     # ------------------------------------------------------------------------ resources
     def _take_env(self, robot: int, spec: EpisodeSpec, used: dict) -> Any:
@@ -189,8 +189,18 @@ class JobRunner:
         used[key] = n + 1
         if n >= len(pool):
             pool.append(LocoEnv(self.config.robots[robot], spec.terrain, command=spec.command,
-                                episode_seconds=spec.seconds))
+                                episode_seconds=spec.seconds, height_scan=self._scan_grid()))
         return pool[n]
+
+    def _scan_grid(self) -> Any:
+        """The height-scan grid the evaluated policy reads (None: the expert, or no scan)."""
+        if self.config.policy == EXPERT:
+            return None
+        if self._grid is None:
+            from locodata.bc.checkpoint import scan_grid  # noqa: PLC0415 - the bc extra
+
+            self._grid = (scan_grid(self.config.policy),)
+        return self._grid[0]
 
     def _attention_model(self):
         if self._model is None:
@@ -267,8 +277,7 @@ class JobRunner:
         policy = Policy.load(self.config.policy, num_envs=n, robot=robot, threads=1,
                              backend=self.config.backend)
         layout = policy.layout
-        builder = ObservationBuilder(layout, layout.widths({**REQUIRED_FEATURES,
-                                                            **OPTIONAL_FEATURES}), robot, n)
+        builder = ObservationBuilder(layout, policy.term_widths, robot, n)
         names = builder.signals
         signals = {k: np.stack([_signal(obs_list[i], priv_list[i], k) for i in range(n)])
                    for k in names}

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from locodata.errors import WriterError
-from locodata.format.models import FeatureSpec, default_joint_names
+from locodata.format.models import FeatureSpec, ScanGrid, default_joint_names
 
 INDEX_COLUMNS = ("episode_index", "frame_index", "timestamp")
 FLAG_COLUMNS = ("terminated", "truncated")
@@ -33,6 +33,24 @@ REQUIRED_FEATURES: dict[str, FeatureSpec] = {
                  "action", _J),
 }
 
+#: The height scan ``collect --height-scan`` records unless given another grid: 1.6 m x 1.0 m
+#: at 10 cm (17 x 11 points), from 0.6 m behind the trunk (the rear feet) to 1.0 m ahead.
+DEFAULT_SCAN_GRID = ScanGrid(x_min=-0.6, x_max=1.0, y_min=-0.5, y_max=0.5, spacing=0.1)
+
+
+def height_scan_feature(grid: ScanGrid = DEFAULT_SCAN_GRID) -> FeatureSpec:
+    """The ``height_scan`` feature spec for a grid (its names give each point's x, y).
+
+    Example:
+        >>> spec = height_scan_feature()
+        >>> spec.width, spec.names[0], spec.kind
+        (187, 'x-0.60_y-0.50', 'observation')
+    """
+    return _f([grid.count], "m", "terrain height minus trunk height at fixed points of the"
+              " heading frame (see grid)", "observation",
+              [f"x{x:.2f}_y{y:.2f}" for x, y in grid.points()]).model_copy(update={"grid": grid})
+
+
 #: Optional signals with fixed meaning. Any other name is allowed as a user feature.
 OPTIONAL_FEATURES: dict[str, FeatureSpec] = {
     "action_applied": _f([12], "1", "action actually applied (label + exploration noise)",
@@ -48,7 +66,38 @@ OPTIONAL_FEATURES: dict[str, FeatureSpec] = {
     "joint_torque": _f([12], "N·m", "applied joint torques", "privileged", _J),
     "driver": _f([], "", "who chose the applied action: 0 the expert, 1 a student policy",
                  "info", dtype="int32"),
+    "height_scan": height_scan_feature(),
 }
+
+#: Standard features whose width comes from their metadata (a height scan's ``grid``), not
+#: from the table above.
+GRID_FEATURES = ("height_scan",)
+
+
+def standard_mismatch(name: str, spec: FeatureSpec) -> str | None:
+    """Why ``spec`` does not fit the standard feature ``name`` (None if it fits or ``name`` is
+    not a standard feature).
+
+    Example:
+        >>> standard_mismatch("joint_pos", REQUIRED_FEATURES["joint_pos"]) is None
+        True
+        >>> standard_mismatch("height_scan", REQUIRED_FEATURES["joint_pos"])
+        'has no grid (the sample points of a height scan)'
+    """
+    want = REQUIRED_FEATURES.get(name) or OPTIONAL_FEATURES.get(name)
+    if want is None:
+        return None
+    have_shape = spec.shape
+    if name in GRID_FEATURES:
+        if spec.grid is None:
+            return "has no grid (the sample points of a height scan)"
+        have_shape = want.shape  # sized by its grid (checked by FeatureSpec itself)
+    if (spec.dtype, have_shape, spec.unit, spec.kind) == (want.dtype, want.shape, want.unit,
+                                                           want.kind):
+        return None
+    shape = "[n]" if name in GRID_FEATURES else str(want.shape)
+    return (f"is {spec.dtype}{spec.shape} in {spec.unit!r}, kind {spec.kind!r}; the format says"
+            f" {want.dtype}{shape} in {want.unit!r}, kind {want.kind!r}")
 
 #: Per-frame bookkeeping columns that every shard holds besides the features.
 FRAME_COLUMNS: dict[str, FeatureSpec] = {
@@ -72,15 +121,10 @@ def feature_table(
     table = dict(REQUIRED_FEATURES)
     if isinstance(extra, dict):
         for name, spec in extra.items():
-            want = REQUIRED_FEATURES.get(name) or OPTIONAL_FEATURES.get(name)
-            if want is not None and spec != want and (
-                    (spec.dtype, spec.shape, spec.unit, spec.kind)
-                    != (want.dtype, want.shape, want.unit, want.kind)):
-                raise WriterError(
-                    f"feature '{name}' is a standard feature: {want.dtype}{want.shape} in"
-                    f" {want.unit!r}, kind {want.kind!r} (given {spec.dtype}{spec.shape} in"
-                    f" {spec.unit!r}, kind {spec.kind!r}); store other signals under another"
-                    " name")
+            problem = standard_mismatch(name, spec)
+            if problem is not None:
+                raise WriterError(f"feature '{name}' is a standard feature and {problem}; store"
+                                  " other signals under another name")
         table.update(extra)
     else:
         for name in extra or []:

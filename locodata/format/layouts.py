@@ -6,7 +6,9 @@ command (3). Previous actions before the episode start are zero (``a_{-1} = a_{-
 
 ``groq57_applied`` is the same observation with the previous actions read, in the data, from
 ``action_applied`` (what the robot was sent, DART noise included) instead of the clean label
-``action``: at deployment ``a_{t-1}`` is the policy's own output, which is what was applied. A
+``action``: at deployment ``a_{t-1}`` is the policy's own output, which is what was applied.
+``groq57_scan`` is ``groq57_applied`` plus the ``height_scan`` (terrain heights around the
+robot, exteroceptive: a perceptive student); its width follows the dataset's scan grid. A
 term's ``source`` names the stored column it is read from when that differs from the signal it
 stands for (``Term("action", lag=1, source="action_applied")``).
 
@@ -213,6 +215,19 @@ LAYOUTS: dict[str, Layout] = {
             Term("projected_gravity"),
             Term("base_ang_vel"),
             Term("command"),
+        ),
+    ),
+    "groq57_scan": Layout(
+        "groq57_scan",
+        (
+            Term("joint_pos"),
+            Term("joint_vel"),
+            Term("action", lag=1, source="action_applied"),
+            Term("action", lag=2, source="action_applied"),
+            Term("projected_gravity"),
+            Term("base_ang_vel"),
+            Term("command"),
+            Term("height_scan"),
         ),
     ),
     "groq57_robot": Layout(

@@ -16,7 +16,7 @@ from locodata.errors import RobotError
 from locodata.format.files import load_yaml
 
 FORMAT_NAME = "locodata"
-FORMAT_VERSION = "1.0"
+FORMAT_VERSION = "1.1"
 
 FeatureKind = Literal["observation", "action", "privileged", "info"]
 Role = Literal["ZS", "FO", "SO", "FS"]
@@ -34,6 +34,69 @@ class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=False)
 
 
+class ScanGrid(_Model):
+    """Where the values of a height-scan feature were sampled (format 1.1).
+
+    The points form a regular grid in the robot's *heading frame*: origin at the trunk
+    (``base_pos``), x forward along the trunk's heading (its yaw only: the frame does not pitch
+    or roll with the trunk), y to the left, z up. Each value is the terrain height at the point
+    minus the trunk height, in metres (a point 0.4 m below the trunk reads -0.4). Points are
+    ordered x-major: x ascending in the outer loop, y ascending in the inner one, so value
+    ``i`` is at ``x = x_min + (i // ny) * spacing``, ``y = y_min + (i % ny) * spacing``.
+
+    Example:
+        >>> grid = ScanGrid(x_min=-0.5, x_max=1.0, y_min=-0.3, y_max=0.3, spacing=0.1)
+        >>> grid.nx, grid.ny, grid.count
+        (16, 7, 112)
+        >>> grid.point(8)
+        (-0.4, 0.1)
+    """
+
+    frame: Literal["heading"] = "heading"
+    order: Literal["x-major"] = "x-major"
+    reference: Literal["trunk"] = Field(
+        default="trunk", description="values are ground height minus trunk height")
+    x_min: float
+    x_max: float
+    y_min: float
+    y_max: float
+    spacing: float = Field(gt=0, description="distance between neighbouring points (m)")
+
+    @model_validator(mode="after")
+    def _regular(self) -> ScanGrid:
+        for axis in ("x", "y"):
+            lo, hi = getattr(self, f"{axis}_min"), getattr(self, f"{axis}_max")
+            steps = (hi - lo) / self.spacing
+            if hi < lo or abs(steps - round(steps)) > 1e-6:
+                raise ValueError(f"scan grid {axis}: [{lo}, {hi}] is not a whole number of"
+                                 f" {self.spacing} m steps")
+        return self
+
+    @property
+    def nx(self) -> int:
+        """Points along x."""
+        return int(round((self.x_max - self.x_min) / self.spacing)) + 1
+
+    @property
+    def ny(self) -> int:
+        """Points along y."""
+        return int(round((self.y_max - self.y_min) / self.spacing)) + 1
+
+    @property
+    def count(self) -> int:
+        """Values per frame (``nx * ny``)."""
+        return self.nx * self.ny
+
+    def point(self, i: int) -> tuple[float, float]:
+        """The (x, y) heading-frame position of value ``i``."""
+        return (round(self.x_min + (i // self.ny) * self.spacing, 9),
+                round(self.y_min + (i % self.ny) * self.spacing, 9))
+
+    def points(self) -> list[tuple[float, float]]:
+        """Every point's (x, y), in value order."""
+        return [self.point(i) for i in range(self.count)]
+
+
 class FeatureSpec(_Model):
     """One column of the frame table.
 
@@ -49,6 +112,8 @@ class FeatureSpec(_Model):
     description: str = ""
     kind: FeatureKind
     names: list[str] | None = Field(default=None, description="optional per-element names")
+    grid: ScanGrid | None = Field(
+        default=None, description="sample points of a height-scan feature (format 1.1)")
 
     @field_validator("shape")
     @classmethod
@@ -58,9 +123,12 @@ class FeatureSpec(_Model):
         return v
 
     @model_validator(mode="after")
-    def _names_fit(self) -> FeatureSpec:
+    def _sizes_fit(self) -> FeatureSpec:
         if self.names is not None and len(self.names) != self.width:
             raise ValueError(f"{len(self.names)} names for {self.width} values")
+        if self.grid is not None and self.grid.count != self.width:
+            raise ValueError(f"a {self.grid.nx} x {self.grid.ny} scan grid has"
+                             f" {self.grid.count} points for {self.width} values")
         return self
 
     @property

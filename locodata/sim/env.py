@@ -34,8 +34,10 @@ import numpy as np
 
 from locodata import robots as registry
 from locodata.errors import LocoDataError, require
-from locodata.format.models import RobotSpec
+from locodata.format.features import DEFAULT_SCAN_GRID
+from locodata.format.models import RobotSpec, ScanGrid
 from locodata.format.terrain import TerrainSpec
+from locodata.sim.height_scan import HeightScanner
 from locodata.sim.kernels import (
     A_HEIGHT,
     A_N,
@@ -46,6 +48,8 @@ from locodata.sim.kernels import (
     A_UPRIGHT,
     AUX_WIDTH,
     FRAME_WIDTH,
+    O_BASE_POS,
+    O_BASE_QUAT,
     apply_action,
     observe,
 )
@@ -116,6 +120,8 @@ class LocoEnv(gym.Env):
             rad) from the episode seed; False starts at the origin.
         speed_tolerance: flat success needs the mean forward speed within this fraction of
             the command (or 0.1 m/s for slow commands).
+        height_scan: add a ``height_scan`` observation (terrain heights around the robot, see
+            :mod:`locodata.sim.height_scan`): True for the default grid, or a ScanGrid.
 
     After :meth:`reset`, ``episode_seed``, ``perturbation`` (noise and the push schedule,
     stored with each collected episode), ``success`` and ``termination`` describe the episode.
@@ -135,6 +141,7 @@ class LocoEnv(gym.Env):
         terminate_on_success: bool | None = None,
         randomize_start: bool = True,
         speed_tolerance: float = 0.25,
+        height_scan: bool | ScanGrid | None = None,
         render_mode: str | None = None,
     ) -> None:
         self._mj = require("mujoco", "sim")
@@ -174,6 +181,11 @@ class LocoEnv(gym.Env):
             "base_ang_vel": box(-np.inf, np.inf, (3,), np.float32),
             "command": box(-np.inf, np.inf, (3,), np.float32),
         })
+        grid = DEFAULT_SCAN_GRID if height_scan is True else (height_scan or None)
+        self.scanner = HeightScanner(grid, self.terrain) if grid is not None else None
+        if self.scanner is not None:
+            self.observation_space["height_scan"] = box(-np.inf, np.inf, (grid.count,),
+                                                        np.float32)
         self.action_space = box(-ACTION_BOUND, ACTION_BOUND, (12,), np.float32)
         self._cos_tilt = math.cos(math.radians(MAX_TILT_DEG))
         self._aux = np.zeros(AUX_WIDTH)
@@ -188,6 +200,7 @@ class LocoEnv(gym.Env):
         self._ctrl = d.ctrl
         self._terrain_args = self.terrain.kernel_args()
         self.last_frame = np.zeros(FRAME_WIDTH, np.float32)
+        self.last_scan = np.zeros(grid.count if grid is not None else 0, np.float32)
         self.episode_seed: int | None = None
         self.perturbation: dict[str, Any] = {}
         self._pushes: list[tuple[int, int, np.ndarray]] = []
@@ -319,14 +332,24 @@ class LocoEnv(gym.Env):
     def observation(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         """(observation, privileged) of the current step, as the last ``reset``/``step`` (or the
         restored snapshot) returned them."""
-        return self._split(self.last_frame.copy())
+        obs, priv = self._split(self.last_frame.copy())
+        if self.scanner is not None:
+            obs["height_scan"] = self.last_scan.copy()
+        return obs, priv
 
     def _observe(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         f = np.empty(FRAME_WIDTH, np.float32)
         observe(*self._views, *self._indices, self.command, self.contact_threshold,
                 self._steps * CONTROL_DT >= SPEED_WARMUP_S, *self._terrain_args, f, self._aux)
         self.last_frame = f
-        return self._split(f)
+        obs, priv = self._split(f)
+        if self.scanner is not None:
+            self.last_scan = self._scan(f)
+            obs["height_scan"] = self.last_scan
+        return obs, priv
+
+    def _scan(self, f: np.ndarray) -> np.ndarray:
+        return self.scanner.scan(f[O_BASE_POS:O_BASE_POS + 3], f[O_BASE_QUAT:O_BASE_QUAT + 4])
 
     @staticmethod
     def _split(f: np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
@@ -412,6 +435,8 @@ class LocoEnv(gym.Env):
         self._steps = snapshot.steps
         self._aux[:] = snapshot.aux
         self.last_frame = snapshot.last_frame.copy()
+        if self.scanner is not None:
+            self.last_scan = self._scan(self.last_frame)
         self.success = snapshot.success
         self.termination = snapshot.termination
         self.command = snapshot.command.copy()

@@ -46,7 +46,7 @@ def test_info_json(pool, capsys):
     info = json.loads(out)
     assert INFO_KEYS <= set(info)
     ds = locodata.open(pool)
-    assert info["format_version"] == "1.0" and info["fps"] == 50
+    assert info["format_version"] == "1.1" and info["fps"] == 50
     assert info["episodes"] == ds.num_episodes and info["frames"] == ds.num_frames
     assert info["robots"] == sorted(ds.robots) and info["roles"] is None
     assert len(info["groups"]) == 8
@@ -118,7 +118,7 @@ def test_bad_data_gives_lines_not_tracebacks(pool, tmp_path, capsys, damage):
     assert code == 1 and err.strip()
     assert all(line.startswith(("ERROR ", "WARNING ")) for line in err.strip().splitlines())
     if damage == "newer version":
-        assert "format_version 3.1 is newer than this locodata supports (1.0)" in err
+        assert "format_version 3.1 is newer than this locodata supports (1.1)" in err
     code, out, err = run(capsys, "info", str(root))
     if damage == "garbage shards":  # info reads only the manifest and the episodes table
         assert code == 0

@@ -67,7 +67,7 @@ def test_public_api():
     for name in ("open", "DatasetWriter", "Loader", "Batch", "validate", "Layout", "Term",
                  "get_layout", "register_layout", "FORMAT_VERSION", "robots"):
         assert hasattr(locodata, name), name
-    assert locodata.FORMAT_VERSION == "1.0"
+    assert locodata.FORMAT_VERSION == "1.1"
 
 
 def test_require_names_the_extra_or_the_import_failure(tmp_path, monkeypatch):

@@ -72,7 +72,7 @@ def test_missing_manifest(tmp_path):
 def test_newer_major_version_is_refused_clearly(bad):
     rewrite_manifest(bad, lambda m: m.__setitem__("format_version", "2.0"))
     p = only_error(locodata.validate(bad), "newer")
-    assert "format_version 2.0 is newer than this locodata supports (1.0)" in p.message
+    assert "format_version 2.0 is newer than this locodata supports (1.1)" in p.message
     with pytest.raises(VersionError, match=r"2\.0 is newer .* upgrade locodata"):
         locodata.open(bad)
 
@@ -88,7 +88,7 @@ def test_newer_minor_version_is_read_ignoring_new_fields(bad):
     problems = locodata.validate(bad)
     assert not errors(problems)
     (p,) = warnings_of(problems)
-    assert "format_version 1.3 is newer than this locodata (1.0)" in p.message
+    assert "format_version 1.3 is newer than this locodata (1.1)" in p.message
     for field in ("hologram", "robots.go1.paint", "features.joint_pos.calibration",
                   "shards[0].compression"):
         assert field in p.message
@@ -360,7 +360,14 @@ def test_every_problem_in_one_run(bad):
 
 @pytest.mark.parametrize("edit, needle", [
     (lambda m: m["features"]["joint_pos"].update(unit="deg", kind="info"),
-     "required feature 'joint_pos' has unit 'deg' and kind 'info'"),
+     "required feature 'joint_pos' is float32[12] in 'deg', kind 'info'"),
+    (lambda m: m["features"].__setitem__("height_scan", {
+        "dtype": "float32", "shape": [6], "unit": "m", "kind": "observation"}),
+     "standard feature 'height_scan' has no grid"),
+    (lambda m: m["features"].__setitem__("height_scan", {
+        "dtype": "float32", "shape": [6], "unit": "m", "kind": "privileged",
+        "grid": {"x_min": 0.0, "x_max": 0.2, "y_min": -0.1, "y_max": 0.0, "spacing": 0.1}}),
+     "standard feature 'height_scan' is float32[6] in 'm', kind 'privileged'"),
     (lambda m: m["features"].__setitem__("base_lin_vel", {
         "dtype": "float64", "shape": [5], "unit": "km/h", "kind": "privileged"}),
      "standard feature 'base_lin_vel' is float64[5]"),
@@ -371,6 +378,14 @@ def test_every_problem_in_one_run(bad):
 def test_standard_features_keep_their_definition(bad, edit, needle):
     rewrite_manifest(bad, edit)
     only_error(locodata.validate(bad), needle, file="locodata.json")
+
+
+def test_a_scan_grid_must_match_the_feature_width(bad):
+    grid = {"x_min": 0.0, "x_max": 0.3, "y_min": 0.0, "y_max": 0.1, "spacing": 0.1}  # 4 x 2
+    rewrite_manifest(bad, lambda m: m["features"].__setitem__("height_scan", {
+        "dtype": "float32", "shape": [6], "unit": "m", "kind": "observation", "grid": grid}))
+    problems = locodata.validate(bad)
+    assert any("4 x 2 scan grid has 8 points for 6 values" in p.message for p in errors(problems))
 
 
 def test_wrong_length_names_and_non_json_numbers_are_refused(bad):
