@@ -135,3 +135,36 @@ def validate(
                        + (f" ({len(problems)} warning(s))" if problems else ""))
     if errors:
         raise typer.Exit(1)
+
+
+@app.command()
+def doctor(
+    path: Annotated[str, typer.Argument(help="dataset directory or URL")],
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+    max_episodes: Annotated[int | None, typer.Option(
+        help="check the first N episodes only [all]")] = None,
+) -> None:
+    """Report training hazards a valid dataset can still hold; exit 1 on an error finding."""
+    from locodata.dataset.doctor import doctor as run_doctor
+
+    report = run_doctor(path, max_episodes=max_episodes)
+    if as_json:
+        emit_json(report.to_dict())
+    else:
+        table = Table(title=f"{report.uri}: {report.episodes_checked} of"
+                            f" {report.episodes_total} episodes checked")
+        for column in ("robot", "terrain", "episodes", "frames", "success", "terminations",
+                       "command vx"):
+            table.add_column(column)
+        for g in report.groups:
+            table.add_row(g.robot, g.terrain, str(g.episodes), str(g.frames),
+                          f"{g.successes}/{g.episodes}",
+                          ", ".join(f"{k} {v}" for k, v in sorted(g.terminations.items())),
+                          f"{g.command_vx[0]:g}–{g.command_vx[1]:g}")
+        Console().print(table)
+        for finding in report.findings:
+            typer.echo(str(finding), err=finding.severity == "error")
+        if not report.findings:
+            typer.echo("no findings")
+    if not report.ok:
+        raise typer.Exit(1)

@@ -6,6 +6,8 @@ from locodata.errors import WriterError
 from locodata.format.models import FeatureSpec, ScanGrid, default_joint_names
 
 INDEX_COLUMNS = ("episode_index", "frame_index", "timestamp")
+#: Actions are clipped to ±this before they are applied (``q_target = q_default + scale · a``).
+ACTION_CLIP = 20.0
 FLAG_COLUMNS = ("terminated", "truncated")
 
 _J = default_joint_names()

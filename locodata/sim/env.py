@@ -34,7 +34,7 @@ import numpy as np
 
 from locodata import robots as registry
 from locodata.errors import LocoDataError, require
-from locodata.format.features import DEFAULT_SCAN_GRID
+from locodata.format.features import ACTION_CLIP, DEFAULT_SCAN_GRID
 from locodata.format.models import RobotSpec, ScanGrid
 from locodata.format.terrain import TerrainSpec
 from locodata.sim.height_scan import HeightScanner
@@ -59,7 +59,7 @@ from locodata.sim.terrains import Terrain, check_feasible, make_terrain
 OBS_KEYS = ("joint_pos", "joint_vel", "projected_gravity", "base_ang_vel", "command")
 PRIVILEGED_KEYS = ("base_lin_vel", "base_pos", "base_quat", "foot_contact",
                    "foot_ground_height", "foot_pos", "joint_torque")
-ACTION_BOUND = 20.0
+ACTION_BOUND = ACTION_CLIP
 MAX_TILT_DEG = 60.0
 MIN_HEIGHT_FRACTION = 0.4
 SPEED_WARMUP_S = 1.0
