@@ -11,7 +11,8 @@ import sys
 from locodata.cli import core  # noqa: F401  (registers robots, info, validate)
 from locodata.cli.app import app
 
-COMMAND_MODULES = ["collect", "compose", "convert", "train", "evaluate", "publish", "demo"]
+COMMAND_MODULES = ["collect", "compose", "convert", "train", "evaluate", "publish", "demo",
+                   "dagger"]
 
 
 def _register_optional() -> None:

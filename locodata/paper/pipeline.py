@@ -275,6 +275,8 @@ def stage_config(cfg: Any) -> dict[str, Any]:
         del config["lr_schedule"], config["lr_final"]
     if config.get("sampling") == "episodes":
         del config["sampling"], config["burn_in"]
+    if config.get("oversample_level_changes") == 1.0:
+        del config["oversample_level_changes"]
     return config
 
 
