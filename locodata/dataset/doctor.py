@@ -121,8 +121,7 @@ def doctor(uri: str | os.PathLike, *, max_episodes: int | None = None) -> Doctor
 
     Args:
         uri: the dataset (directory or URL).
-        max_episodes: check only the first episodes of each robot × terrain group, this many
-            in all at most (None: every episode).
+        max_episodes: check only the dataset's first this many episodes (None: every one).
     """
     ds = open_dataset(str(uri))
     rows = ds.episode_rows()

@@ -76,7 +76,7 @@ from locodata.format.terrain import TerrainSpec
 
 #: A commit that leaves this many small shards merges them (keeps manifests and commits small).
 COMPACT_AFTER_SMALL_SHARDS = 64
-TERMINAL_REASONS = {"fall", "success", "terminated", "contact", "tilt", "error"}
+TERMINAL_REASONS = {"fall", "success", "terminated", "contact", "tilt", "error", "off_course"}
 WriteMode = Literal["create", "append", "overwrite"]
 
 

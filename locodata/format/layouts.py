@@ -180,6 +180,17 @@ class Layout:
         return out
 
 
+#: ``groq57`` with the previous actions read from ``action_applied``.
+_APPLIED_TERMS = (
+    Term("joint_pos"),
+    Term("joint_vel"),
+    Term("action", lag=1, source="action_applied"),
+    Term("action", lag=2, source="action_applied"),
+    Term("projected_gravity"),
+    Term("base_ang_vel"),
+    Term("command"),
+)
+
 LAYOUTS: dict[str, Layout] = {
     "groq57": Layout(
         "groq57",
@@ -205,31 +216,8 @@ LAYOUTS: dict[str, Layout] = {
             Term("command"),
         ),
     ),
-    "groq57_applied": Layout(
-        "groq57_applied",
-        (
-            Term("joint_pos"),
-            Term("joint_vel"),
-            Term("action", lag=1, source="action_applied"),
-            Term("action", lag=2, source="action_applied"),
-            Term("projected_gravity"),
-            Term("base_ang_vel"),
-            Term("command"),
-        ),
-    ),
-    "groq57_scan": Layout(
-        "groq57_scan",
-        (
-            Term("joint_pos"),
-            Term("joint_vel"),
-            Term("action", lag=1, source="action_applied"),
-            Term("action", lag=2, source="action_applied"),
-            Term("projected_gravity"),
-            Term("base_ang_vel"),
-            Term("command"),
-            Term("height_scan"),
-        ),
-    ),
+    "groq57_applied": Layout("groq57_applied", _APPLIED_TERMS),
+    "groq57_scan": Layout("groq57_scan", (*_APPLIED_TERMS, Term("height_scan"))),
     "groq57_robot": Layout(
         "groq57_robot",
         (

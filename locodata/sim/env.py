@@ -54,6 +54,7 @@ from locodata.sim.kernels import (
     observe,
 )
 from locodata.sim.robot_model import CONTROL_DT, DECIMATION, build_model, standing_qpos
+from locodata.sim.terrains import WIDTH as COURSE_WIDTH
 from locodata.sim.terrains import Terrain, check_feasible, make_terrain
 
 OBS_KEYS = ("joint_pos", "joint_vel", "projected_gravity", "base_ang_vel", "command")
@@ -369,6 +370,10 @@ class LocoEnv(gym.Env):
             self.success = False
             return True, "fall"
         if self.terrain.goal_x is not None:
+            if abs(float(priv["base_pos"][1])) > 0.5 * COURSE_WIDTH:
+                # the trunk left the staircase or ramp: walking past it is not climbing it
+                self.success = False
+                return True, "off_course"
             feet = priv["foot_pos"]
             if self.terrain.reached_goal(feet[0::3], feet[2::3], self.robot.foot_radius):
                 self.success = True

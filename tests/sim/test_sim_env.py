@@ -108,3 +108,17 @@ def test_bad_input():
     env.reset(seed=0)
     with pytest.raises(LocoDataError, match="non-finite"):
         env.step(np.full(12, np.nan))
+
+
+@pytest.mark.parametrize("terrain", ["stairs:0.13", "slope:15"])
+def test_leaving_the_staircase_sideways_ends_the_episode(terrain):
+    env = LocoEnv("go1", terrain, episode_seconds=2.0)
+    env.reset(seed=0, options={"start_y": 1.6})
+    _, _, terminated, truncated, info = env.step(np.zeros(12))
+    assert terminated and not truncated and info["termination"] == "off_course"
+    assert not info["success"]
+    env.reset(seed=0, options={"start_y": 1.2})  # still on the staircase
+    assert not env.step(np.zeros(12))[2]
+    flat = LocoEnv("go1", "flat", episode_seconds=2.0)  # flat ground has no course to leave
+    flat.reset(seed=0, options={"start_y": 5.0})
+    assert not flat.step(np.zeros(12))[2]

@@ -108,7 +108,7 @@ def test_without_stairs_mode_the_trot_does_not_climb_the_same_stairs():
         with_mode, _ = climb("aliengo", 0.13, seed=seed)
         without, _ = climb("aliengo", 0.13, seed=seed, stairs=False)
         assert with_mode.success
-        assert not without.success and without.termination in ("fall", "time_limit")
+        assert not without.success and without.termination in ("fall", "time_limit", "off_course")
 
 
 def test_on_a_15_degree_ramp_the_stairs_mode_climbs_where_the_flat_trot_falls():
