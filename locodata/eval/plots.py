@@ -141,28 +141,39 @@ def ground_profile(terrain: str, x: np.ndarray) -> np.ndarray:
 
 
 def plot_trajectory(results: EvalResults, terrain: str, path: str | os.PathLike) -> Path:
-    """Base x vs z per robot over the terrain, with the ground profile."""
+    """Base x vs z per robot over the terrain's profile, and below it the top view (x vs y)
+    with the course's sides, so a policy that walks past a staircase shows as one."""
     robots = _traced_robots(results, terrain)
     if not robots:
         raise ValueError(f"no traces for terrain '{terrain}'")
-    fig = _figure(7.5, 3.6)
-    ax = fig.add_subplot()
+    fig = _figure(7.5, 5.6)
+    side, top = fig.subplots(2, 1, sharex=True, height_ratios=[3, 2])
     xs = np.concatenate([results.traces[(r, terrain)].base_pos[:, 0] for r in robots])
     lo, hi = min(0.0, float(xs.min()) - 0.2), max(float(xs.max()) + 0.5, 4.5)
     gx = np.linspace(lo, hi, 800)
     gz = ground_profile(terrain, gx)
-    ax.fill_between(gx, gz, gz.min() - 0.1, color="#e0e0e0", step="post", lw=0)
-    ax.plot(gx, gz, color=GREY, lw=1)
+    side.fill_between(gx, gz, gz.min() - 0.1, color="#e0e0e0", step="post", lw=0)
+    side.plot(gx, gz, color=GREY, lw=1)
+    if not terrain.startswith("flat"):
+        from locodata.sim.terrains import START_X, WIDTH  # noqa: PLC0415 - the sim extra
+
+        half = 0.5 * WIDTH
+        top.fill_between([START_X, hi], -half, half, color="#e0e0e0", lw=0)
+        top.axhline(half, color=GREY, lw=1)
+        top.axhline(-half, color=GREY, lw=1)
     for r in robots:
         tr = results.traces[(r, terrain)]
         ok = results.cell(r, terrain).passed
-        ax.plot(tr.base_pos[:, 0], tr.base_pos[:, 2], lw=1.4,
-                label=f"{r} ({results.role(r) or '—'}) {CHECK if ok else CROSS}")
-    ax.set_xlabel("x (m)", fontsize=8)
-    ax.set_ylabel("base height z (m)", fontsize=8)
-    ax.tick_params(labelsize=7)
-    ax.legend(fontsize=7, loc="upper left")
-    ax.set_title(f"base trajectory on {terrain}", fontsize=10)
+        line, = side.plot(tr.base_pos[:, 0], tr.base_pos[:, 2], lw=1.4,
+                          label=f"{r} ({results.role(r) or '—'}) {CHECK if ok else CROSS}")
+        top.plot(tr.base_pos[:, 0], tr.base_pos[:, 1], lw=1.4, color=line.get_color())
+    side.set_ylabel("base height z (m)", fontsize=8)
+    top.set_ylabel("base y (m)", fontsize=8)
+    top.set_xlabel("x (m)", fontsize=8)
+    for ax in (side, top):
+        ax.tick_params(labelsize=7)
+    side.legend(fontsize=7, loc="upper left")
+    side.set_title(f"base trajectory on {terrain} (side and top view)", fontsize=10)
     return _save(fig, path)
 
 
