@@ -56,8 +56,8 @@ def collect(
         "--height-scan", help="record a height_scan feature (terrain heights around the robot;"
         " default grid 1.6 m x 1.0 m at 10 cm)")] = False,
     scan_grid: Annotated[str | None, typer.Option(
-        help="with --height-scan: the grid as JSON, e.g. '{\"x_min\": -0.3, \"x_max\": 0.9,"
-             " \"y_min\": -0.2, \"y_max\": 0.2, \"spacing\": 0.1}'")] = None,
+        help="the height scan's grid as JSON (implies --height-scan), e.g. '{\"x_min\": -0.3,"
+             " \"x_max\": 0.9, \"y_min\": -0.2, \"y_max\": 0.2, \"spacing\": 0.1}'")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print the summary as JSON")] = False,
     backend: Annotated[str, typer.Option(
         help="local (--workers processes here) or ray (Ray tasks on a cluster)")] = "local",

@@ -45,6 +45,9 @@ def dagger(
     if not isinstance(options, dict):
         raise LocoDataError("dagger: --train must be a JSON object")
     plan = DaggerPlan(rounds=rounds, betas=beta_list, episodes=episodes, seed=seed)
-    result = run_dagger(out, pool, plan, TrainConfig(data="", out="", **options),
-                        workers=workers)
+    try:
+        template = TrainConfig(data="", out="", **options)
+    except TypeError as exc:
+        raise LocoDataError(f"dagger: --train has an unknown option ({exc})") from None
+    result = run_dagger(out, pool, plan, template, workers=workers)
     typer.echo(f"rounds 0–{rounds} trained; the last student: {result.runs[-1]}")

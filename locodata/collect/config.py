@@ -163,6 +163,8 @@ class CollectConfig:
         if student is not None:
             student = str(_student_run(student))
         grid = _scan_grid(height_scan)
+        if student is not None:
+            grid = _student_grid(student, grid)
         cells = []
         for robot in specs:
             build_model(robot, "flat")
@@ -308,6 +310,20 @@ def _student_run(run: str | os.PathLike) -> Path:
     from locodata.bc.checkpoint import check_run_dir  # noqa: PLC0415 - the bc extra
 
     return check_run_dir(run).resolve()
+
+
+def _student_grid(run: str, grid: ScanGrid | None) -> ScanGrid | None:
+    """The scan a student-in-the-loop run records: the student's own when it reads one (a
+    different grid asked for is refused), else what was asked for."""
+    from locodata.bc.checkpoint import scan_grid  # noqa: PLC0415 - the bc extra
+
+    wanted = scan_grid(run)
+    if wanted is None:
+        return grid
+    if grid is not None and grid != wanted:
+        raise CollectError(f"student {run} reads a height scan on {wanted.model_dump()}; the"
+                           f" run asks for {grid.model_dump()}: collect with the student's grid")
+    return wanted
 
 
 def _weights_sha256(run: str) -> str:

@@ -271,15 +271,17 @@ def _empty_required(cell: _Cell) -> list[str]:
 
 
 def select_episodes(pools: list[_Pool], spec: SettingSpec, *, heights: list[float] | None,
-                    episodes_per_group: int | None, seed: int, include_failed: bool
-                    ) -> tuple[list[dict[str, Any]], int]:
-    """The chosen episode records (in storage order) and the per-cell count."""
+                    episodes_per_group: int | None, seed: int, include_failed: bool,
+                    balance: bool = True) -> tuple[list[dict[str, Any]], int | None]:
+    """The chosen episode records (in storage order) and the per-cell count (None without
+    ``balance``: every available episode of every cell)."""
     cells = _gather(pools, spec, heights, include_failed)
-    error = _missing_error(spec, cells, episodes_per_group, pools, include_failed)
+    error = _missing_error(spec, cells, episodes_per_group if balance else None, pools,
+                           include_failed)
     if error is not None:
         raise error
-    n = episodes_per_group or min(c.available for c in cells)
-    chosen = [rec for c in cells for rec in _pick(c, n, seed)]
+    n = (episodes_per_group or min(c.available for c in cells)) if balance else None
+    chosen = [rec for c in cells for rec in _pick(c, c.available if n is None else n, seed)]
     chosen.sort(key=lambda r: (r["_pool"], r["shard"], r["row_offset"]))
     return chosen, n
 
@@ -297,6 +299,7 @@ def compose(
     include_failed: bool = False,
     name: str | None = None,
     overwrite: bool = False,
+    balance: bool = True,
 ) -> Dataset:
     """Compose a setting from source pools into ``out`` and return it opened.
 
@@ -313,6 +316,9 @@ def compose(
         include_failed: also select unsuccessful episodes.
         name: dataset name (default ``setting-<name>``).
         overwrite: replace an existing dataset at ``out``.
+        balance: draw the same number of episodes from every robot × skill cell (the paper's
+            settings); False takes every available episode of every cell (an aggregation, e.g.
+            DAgger rounds).
 
     Raises:
         SelectionError: missing data (naming every missing robot × skill and the
@@ -337,7 +343,7 @@ def compose(
     features = _common_features(pools)
     robots = _robot_table(pools, spec)
     chosen, n = select_episodes(pools, spec, heights=heights, episodes_per_group=requested,
-                                seed=seed, include_failed=include_failed)
+                                seed=seed, include_failed=include_failed, balance=balance)
     refs, shards, rows = _plan(chosen, pools)
     provenance = Provenance(
         sources=refs,
@@ -346,7 +352,7 @@ def compose(
             "setting": spec.model_dump(mode="json"),
             "inputs": [p.uri for p in pools],
             "seed": int(seed),
-            "episodes_per_group": int(n),
+            "episodes_per_group": None if n is None else int(n),
             "stair_heights": heights,
             "include_failed": bool(include_failed),
             "materialized": bool(materialize),

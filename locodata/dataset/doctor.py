@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from locodata.dataset.opener import open_dataset
+from locodata.dataset.stats import CONSTANT_STD
 from locodata.format.features import ACTION_CLIP
 
 Severity = str  # "error" | "warning" | "info"
@@ -49,7 +50,7 @@ CHECKS: dict[str, str] = {
 }
 #: Features whose dimensions may stay constant by design (a fixed command component).
 CONSTANT_OK = ("command",)
-CONSTANT_STD = 1e-6
+NEAR_CONSTANT = 1e-4  # std above the stats' floor but this small: normalised values explode
 SATURATION_SHARE = 0.01  # of an episode's action values at the clip
 ACTION_JUMP = 10.0  # |Δ action| between frames (2.5 rad of joint target at the usual 0.25 scale)
 FALL_FRAMES = 25  # the last frames of a fall, where experts thrash, are not checked for jumps
@@ -237,14 +238,19 @@ class _Group:
             if len(values) < 2:
                 continue
             std = values.std(0)
-            flat = np.flatnonzero(std < CONSTANT_STD)
+            names = spec.names or [str(i) for i in range(spec.width)]
+            flat = np.flatnonzero(std <= CONSTANT_STD)
+            tiny = np.flatnonzero((std > CONSTANT_STD) & (std < NEAR_CONSTANT))
             if flat.size:
-                names = spec.names or [str(i) for i in range(spec.width)]
-                dims = ", ".join(names[i] for i in flat[:6]) + (" …" if flat.size > 6 else "")
                 self.add("warning", "constant_dimension", f"'{name}' never moves in"
-                         f" {flat.size} dimension(s): {dims}", "a dead sensor or a stuck joint?"
-                         " Normalising by its std divides by ~0: fix the recording or drop the"
-                         " dimension from the layout", name)
+                         f" {flat.size} dimension(s): {_listed(names, flat)}", "a dead sensor"
+                         " or a stuck joint? Normalisation sets it to 0, so the policy never"
+                         " sees it: fix the recording or drop it from the layout", name)
+            if tiny.size:
+                self.add("warning", "constant_dimension", f"'{name}' barely moves (std below"
+                         f" {NEAR_CONSTANT:g}) in {tiny.size} dimension(s): {_listed(names, tiny)}",
+                         "normalising by so small a std turns noise into large inputs: check"
+                         " the sensor or drop the dimension from the layout", name)
 
     def action_saturation(self) -> None:
         for name in ("action", "action_applied"):
@@ -298,8 +304,8 @@ class _Group:
     def no_success(self) -> None:
         if self.rows and not any(bool(r["success"]) for r in self.rows):
             self.add("info", "no_success", f"none of the {len(self.rows)} episode(s)"
-                     " succeeded", "training selects successful episodes by default"
-                     " (TrainConfig.success); keep them on purpose for corrective data")
+                     " succeeded", "compose selects successful episodes unless"
+                     " --include-failed; train on them only on purpose (corrective data)")
 
     def duplicates(self, seen: dict[str, int]) -> None:
         for r, a in zip(self.rows, self.arrays, strict=True):
@@ -314,3 +320,7 @@ class _Group:
                          " same states twice", episodes=[seen[key], index])
             else:
                 seen[key] = index
+
+
+def _listed(names: list[str], index: np.ndarray) -> str:
+    return ", ".join(names[i] for i in index[:6]) + (" …" if index.size > 6 else "")

@@ -10,7 +10,14 @@ import json
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    field_validator,
+    model_serializer,
+    model_validator,
+)
 
 from locodata.errors import RobotError
 from locodata.format.files import load_yaml
@@ -49,7 +56,7 @@ class ScanGrid(_Model):
         >>> grid.nx, grid.ny, grid.count
         (16, 7, 112)
         >>> grid.point(8)
-        (-0.4, 0.1)
+        (-0.4, -0.2)
     """
 
     frame: Literal["heading"] = "heading"
@@ -121,6 +128,14 @@ class FeatureSpec(_Model):
         if len(v) > 1 or any(not 0 < d < 2**31 for d in v):
             raise ValueError("shape must be [] or [n] with 0 < n < 2**31")
         return v
+
+    @model_serializer(mode="wrap")
+    def _without_empty_grid(self, handler: Any) -> dict[str, Any]:
+        # ``grid`` (format 1.1) is written only where it is set: 1.0 readers see no new field
+        out = handler(self)
+        if out.get("grid", 0) is None:
+            del out["grid"]
+        return out
 
     @model_validator(mode="after")
     def _sizes_fit(self) -> FeatureSpec:

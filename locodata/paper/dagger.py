@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import shutil
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -128,7 +129,13 @@ def dagger(out: str | os.PathLike, pool: str | os.PathLike, plan: DaggerPlan, tr
                     resume=(round_pool / MANIFEST_NAME).exists())
             result.pools.append(round_pool)
             data = folder / "data"
-            _aggregate(data, [pool, *result.pools], expert, f"dagger-round-{k}")
+            staged = folder / "data.next"
+            _aggregate(staged, [pool, *result.pools], f"dagger-round-{k}")
+            # the round's run must have been made from this union before the old one goes
+            check_stage(folder / "run", _run_key(staged, train, k), f"round {k}'s training run")
+            if data.exists():
+                shutil.rmtree(data)
+            staged.rename(data)
             result.data.append(data)
         run = folder / "run"
         _train_round(run, data, train, run_train, say, k)
@@ -136,28 +143,40 @@ def dagger(out: str | os.PathLike, pool: str | os.PathLike, plan: DaggerPlan, tr
     return result
 
 
-def _aggregate(out: Path, sources: list[Path], expert: CollectConfig, name: str) -> None:
-    """A view of every episode of ``sources`` (failed ones included), in their robot × skill
-    cells (each robot keeps its role: the data it contributes, whoever drove)."""
+def _aggregate(out: Path, sources: list[Path], name: str) -> None:
+    """A view of every episode of ``sources`` (failed ones included, no balancing), in their
+    robot × skill cells (each robot keeps its role: the data it contributes, whoever drove)."""
     skills: dict[str, set[str]] = {}
     for row in open_dataset(str(sources[0])).episode_rows():
         skills.setdefault(row["skill"], set()).add(row["robot_id"])
+    other = sorted(set(skills) - {"flat", "stair"})
+    if other:
+        raise LocoDataError(f"dagger: the pool holds {', '.join(other)} episodes; rounds are"
+                            " aggregated by flat and stair skill only (collect a flat or stair"
+                            " pool)")
     spec = {"name": name, "flat": sorted(skills.get("flat", set())),
             "stair": sorted(skills.get("stair", set()))}
     compose(spec, [str(s) for s in sources], out, include_failed=True, overwrite=True,
-            name=name)
+            name=name, balance=False)
+
+
+def _run_key(data: Path, template: Any, k: int) -> str:
+    cfg = dataclasses.replace(template, data=str(data), out="")
+    return stage_key(stage="dagger-train", round=k, data=data_fingerprint(data),
+                     config=stage_config(cfg))
 
 
 def _train_round(run: Path, data: Path, template: Any, run_train: Any, say: InfoFn,
                  k: int) -> None:
+    from locodata.bc import checkpoint as ck  # noqa: PLC0415 - the bc extra
+
     cfg = dataclasses.replace(template, data=str(data), out=str(run))
-    options = stage_config(cfg)
-    key = stage_key(stage="dagger-train", round=k, data=data_fingerprint(data), config=options)
+    key = _run_key(data, template, k)
     check_stage(run, key, f"round {k}'s training run")
-    if (run / "report.json").exists():
+    if (run / ck.REPORT_NAME).exists():
         say(f"== round {k}: {run} is trained (reused)")
         return
-    resume = (run / "trainer.json").exists()
-    write_stage(run, key, {"round": k, "data": str(data), "config": options})
+    resume = (run / ck.TRAINER_NAME).exists()
+    write_stage(run, key, {"round": k, "data": str(data), "config": stage_config(cfg)})
     say(f"== round {k}: training {run} on {data}" + (" (resumed)" if resume else ""))
     run_train(cfg, resume=resume)

@@ -156,3 +156,14 @@ def test_pool_given_twice_or_through_a_view_is_not_double_counted(pool, tmp_path
     assert len(sources) == len(set(sources)) == 18
     assert json.loads(json.dumps(ds.manifest.provenance.parameters["inputs"])) == [
         pool.root, five.root]
+
+
+def test_unbalanced_compose_takes_every_episode_of_every_cell(pool, tmp_path):
+    # go1's stair cell holds 6 episodes (two heights), its flat cell 3: balanced takes 3 each
+    spec = {"name": "union", "flat": ["go1"], "stair": ["go1", "b2"]}
+    balanced = locodata.compose(spec, pool.uri, tmp_path / "b", stair_heights="0.13,0.17")
+    union = locodata.compose(spec, pool.uri, tmp_path / "u", stair_heights="0.13,0.17",
+                             balance=False)
+    assert balanced.num_episodes == 9 and union.num_episodes == 15
+    assert union.manifest.provenance.parameters["episodes_per_group"] is None
+    assert locodata.validate(union.uri) == []

@@ -150,7 +150,7 @@ class RolloutPredictor:
             contact_steps += self.contact.touching(d)
             max_roll = max(max_roll, abs(float(observation["projected_gravity"][1])))
             if terminated:
-                fell = self.env.termination == "fall"
+                fell = self.env.termination in ("fall", "off_course")
                 break
             action = sim.act(observation, privileged)
             if sim.plans_made > stop_at:

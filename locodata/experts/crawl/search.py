@@ -130,7 +130,7 @@ class LegStepSearch:
         observation, _ = env.observation()  # the last step, which no act has seen
         self.roll[env.steps] = abs(float(observation["projected_gravity"][1]))
         self.touch[env.steps] = self.contact.touching(env.data)
-        if termination == "fall":
+        if termination in ("fall", "off_course"):  # leaving the staircase fails like a fall
             for w in list(self.windows):  # oldest first; a window already final is kept
                 if self._judge(expert, w, fell=True):
                     return
