@@ -34,6 +34,10 @@ def compose(
     include_failed: Annotated[
         bool, typer.Option("--include-failed", help="also select unsuccessful episodes")
     ] = False,
+    all_episodes: Annotated[
+        bool, typer.Option("--all-episodes", help="every episode of every robot × skill cell, no"
+                           " balancing (an aggregation of pools, e.g. DAgger rounds)")
+    ] = False,
     name: Annotated[str | None, typer.Option("--name", help="dataset name")] = None,
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="replace --out if it exists")
@@ -55,6 +59,7 @@ def compose(
         setting if setting is not None else spec, source, out,
         episodes_per_group=episodes_per_group, seed=seed, stair_heights=stair_heights,
         materialize=materialize, include_failed=include_failed, name=name, overwrite=overwrite,
+        balance=not all_episodes,
     )
     params = ds.manifest.provenance.parameters
     if as_json:
