@@ -21,7 +21,8 @@ from locodata.errors import require
 require("mujoco", "sim")
 require("gymnasium", "sim")
 
-from locodata.sim.env import LocoEnv, PushConfig  # noqa: E402
+from locodata.sim.env import LocoEnv  # noqa: E402
+from locodata.sim.pushes import PushConfig  # noqa: E402
 from locodata.sim.robot_model import CONTROL_DT, ModelInfo, build_model, build_spec  # noqa: E402
 from locodata.sim.terrains import Terrain, check_feasible, make_terrain  # noqa: E402
 

@@ -53,6 +53,7 @@ from locodata.sim.kernels import (
     apply_action,
     observe,
 )
+from locodata.sim.pushes import PushConfig
 from locodata.sim.robot_model import CONTROL_DT, DECIMATION, build_model, standing_qpos
 from locodata.sim.terrains import WIDTH as COURSE_WIDTH
 from locodata.sim.terrains import Terrain, check_feasible, make_terrain
@@ -89,19 +90,6 @@ class EnvSnapshot:
     pushes: tuple[tuple[int, int, np.ndarray], ...]
     noise: np.ndarray
     noise_rng_state: dict[str, Any]
-
-
-@dataclass(frozen=True)
-class PushConfig:
-    """Random trunk pushes: a horizontal force held ``duration`` s every ``interval`` s.
-
-    The force gives the trunk a velocity change drawn from ``delta_v`` (m/s) in a random
-    horizontal direction (force = mass · Δv / duration).
-    """
-
-    interval: tuple[float, float] = (2.0, 4.0)
-    delta_v: tuple[float, float] = (0.2, 0.5)
-    duration: float = 0.1
 
 
 class LocoEnv(gym.Env):
@@ -256,20 +244,10 @@ class LocoEnv(gym.Env):
                      "perturbation": self.perturbation}
 
     def _draw_pushes(self, rng: np.random.Generator) -> list[tuple[int, int, np.ndarray]]:
-        cfg = self.push_config
-        if cfg is None:
+        if self.push_config is None:
             return []
-        out = []
-        t = float(rng.uniform(*cfg.interval))
-        steps = max(1, int(round(cfg.duration / CONTROL_DT)))
-        while t < self.episode_seconds:
-            angle = float(rng.uniform(-math.pi, math.pi))
-            dv = float(rng.uniform(*cfg.delta_v))
-            magnitude = self.total_mass * dv / (steps * CONTROL_DT)
-            force = np.array([magnitude * math.cos(angle), magnitude * math.sin(angle), 0.0])
-            out.append((int(round(t / CONTROL_DT)), steps, force))
-            t += float(rng.uniform(*cfg.interval))
-        return out
+        return self.push_config.schedule(rng, episode_seconds=self.episode_seconds,
+                                         mass=self.total_mass, control_dt=CONTROL_DT)
 
     # ------------------------------------------------------------------------------- step
     def step(self, action):

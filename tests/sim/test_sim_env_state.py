@@ -7,7 +7,7 @@ import pytest
 
 from locodata.errors import LocoDataError
 from locodata.sim import LocoEnv
-from locodata.sim.env import PushConfig
+from locodata.sim.pushes import PushConfig
 
 
 def _env(seconds: float = 1.0) -> LocoEnv:
