@@ -50,7 +50,8 @@ class WindowWeights:
                                 " (locodata collect records it)")
         self.starts: list[np.ndarray] = []  # per episode: the weight of each trained start
         for index, length in zip(ds.episode_indices, ds.lengths, strict=True):
-            marks = level_changes(ds.episode(int(index))["foot_ground_height"]).astype(np.int64)
+            heights = ds.episode(int(index), ["foot_ground_height"])["foot_ground_height"]
+            marks = level_changes(heights).astype(np.int64)
             highs = max(int(length) - tbptt + 1, 1)
             hits = np.concatenate([[0], np.cumsum(marks)])
             ends = np.minimum(np.arange(highs) + tbptt, len(marks))
