@@ -23,7 +23,7 @@ from locodata import robots as registry
 from locodata.errors import LocoDataError
 from locodata.experts.base import DEFAULT_DART_NOISE
 from locodata.experts.registry import make_expert
-from locodata.format.features import DEFAULT_SCAN_GRID
+from locodata.format.features import resolve_scan_grid
 from locodata.format.files import MANIFEST_NAME, sha256_file
 from locodata.format.manifest import load_manifest
 from locodata.format.models import RobotSpec, ScanGrid
@@ -220,6 +220,17 @@ class CollectConfig:
                          student=(stored.get("student") or {}).get("run"),
                          beta=stored.get("beta", 1.0), height_scan=stored.get("height_scan"))
 
+    def rebuilt(self, **changes: Any) -> CollectConfig:
+        """This run's configuration built again (validated) with ``changes``, any of
+        :meth:`build`'s keyword arguments, e.g. another student and beta for the next round."""
+        args: dict[str, Any] = dict(
+            episodes=self.episodes, seconds=self.seconds, expert=self.expert, seed=self.seed,
+            noise=self.noise, pushes=self.pushes, successful_only=self.successful_only,
+            command_vx=self.command_vx, expert_options=self.options, student=self.student,
+            beta=self.beta, height_scan=self.scan_grid)
+        args.update(changes)
+        return type(self).build(list(self.robots), list(self.terrains), **args)
+
     def noise_for(self, terrain: str, robot_id: str | None = None) -> float:
         """The DART noise std of ``robot_id``'s episodes on ``terrain``.
 
@@ -293,14 +304,8 @@ class EpisodeTask:
 
 
 def _scan_grid(height_scan: bool | ScanGrid | Mapping[str, Any] | None) -> ScanGrid | None:
-    if height_scan is None or height_scan is False:
-        return None
-    if height_scan is True:
-        return DEFAULT_SCAN_GRID
-    if isinstance(height_scan, ScanGrid):
-        return height_scan
     try:
-        return ScanGrid(**height_scan)
+        return resolve_scan_grid(height_scan)
     except (TypeError, ValueError) as exc:
         raise CollectError(f"height scan grid {height_scan!r}: {exc}") from None
 

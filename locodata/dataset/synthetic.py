@@ -19,7 +19,7 @@ import numpy as np
 from locodata import robots as registry
 from locodata.dataset.opener import open_dataset
 from locodata.dataset.writer import DatasetWriter
-from locodata.format.features import DEFAULT_SCAN_GRID, OPTIONAL_FEATURES, height_scan_feature
+from locodata.format.features import OPTIONAL_FEATURES, height_scan_feature, resolve_scan_grid
 from locodata.format.models import RobotSpec, ScanGrid
 from locodata.format.terrain import TerrainSpec
 
@@ -111,7 +111,7 @@ def make_synthetic_dataset(
     rng = np.random.default_rng(seed)
     names = ["base_lin_vel", "base_pos", "base_quat", "foot_contact", "action_applied"]
     feats = {n: OPTIONAL_FEATURES[n] for n in (names if privileged else [])}
-    grid = DEFAULT_SCAN_GRID if height_scan is True else (height_scan or None)
+    grid = resolve_scan_grid(height_scan)
     if grid is not None:
         feats["height_scan"] = height_scan_feature(grid)
     with DatasetWriter(

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import Any
+
 from locodata.errors import WriterError
 from locodata.format.models import FeatureSpec, ScanGrid, default_joint_names
 
@@ -38,6 +41,23 @@ REQUIRED_FEATURES: dict[str, FeatureSpec] = {
 #: The height scan ``collect --height-scan`` records unless given another grid: 1.6 m x 1.0 m
 #: at 10 cm (17 x 11 points), from 0.6 m behind the trunk (the rear feet) to 1.0 m ahead.
 DEFAULT_SCAN_GRID = ScanGrid(x_min=-0.6, x_max=1.0, y_min=-0.5, y_max=0.5, spacing=0.1)
+
+
+def resolve_scan_grid(height_scan: bool | ScanGrid | Mapping[str, Any] | None) -> ScanGrid | None:
+    """The grid a ``height_scan=`` argument asks for: None or False for none, True for
+    :data:`DEFAULT_SCAN_GRID`, a ScanGrid, or its fields as a mapping.
+
+    Example:
+        >>> resolve_scan_grid(True).count, resolve_scan_grid(None)
+        (187, None)
+    """
+    if height_scan is None or height_scan is False:
+        return None
+    if height_scan is True:
+        return DEFAULT_SCAN_GRID
+    if isinstance(height_scan, ScanGrid):
+        return height_scan
+    return ScanGrid(**height_scan)
 
 
 def height_scan_feature(grid: ScanGrid = DEFAULT_SCAN_GRID) -> FeatureSpec:

@@ -116,12 +116,8 @@ def dagger(out: str | os.PathLike, pool: str | os.PathLike, plan: DaggerPlan, tr
         folder = root / f"round-{k}"
         if k > 0:
             student = result.runs[-1]
-            cfg = CollectConfig.build(
-                list(expert.robots), list(expert.terrains), episodes=plan.episodes,
-                seconds=expert.seconds, expert=expert.expert, seed=plan.seed + k,
-                noise=expert.noise, pushes=expert.pushes, command_vx=expert.command_vx,
-                expert_options=expert.options, student=student, beta=plan.betas[k - 1],
-                height_scan=expert.scan_grid)
+            cfg = expert.rebuilt(episodes=plan.episodes, seed=plan.seed + k, student=student,
+                                 beta=plan.betas[k - 1], successful_only=False)
             round_pool = folder / "pool"
             say(f"== round {k}: {plan.episodes} episode(s) per cell with {student} driving"
                 f" (beta {plan.betas[k - 1]:g})")

@@ -34,7 +34,7 @@ import numpy as np
 
 from locodata import robots as registry
 from locodata.errors import LocoDataError, require
-from locodata.format.features import ACTION_CLIP, DEFAULT_SCAN_GRID
+from locodata.format.features import ACTION_CLIP, resolve_scan_grid
 from locodata.format.models import RobotSpec, ScanGrid
 from locodata.format.terrain import TerrainSpec
 from locodata.sim.height_scan import HeightScanner
@@ -170,7 +170,7 @@ class LocoEnv(gym.Env):
             "base_ang_vel": box(-np.inf, np.inf, (3,), np.float32),
             "command": box(-np.inf, np.inf, (3,), np.float32),
         })
-        grid = DEFAULT_SCAN_GRID if height_scan is True else (height_scan or None)
+        grid = resolve_scan_grid(height_scan)
         self.scanner = HeightScanner(grid, self.terrain) if grid is not None else None
         if self.scanner is not None:
             self.observation_space["height_scan"] = box(-np.inf, np.inf, (grid.count,),
